@@ -1,0 +1,623 @@
+"""Configuration: frozen, nested dataclasses with one source of defaults.
+
+A YAML file in ``configs/`` holds any subset of the sections below (``data``, ``model``,
+``train``, ``sim``, ``eval``) and is merged over these defaults. The reference's own flat
+``training_real.yaml`` loads too (see ``REFERENCE_KEYS``). Every value is checked against its
+declared type and range when the dataclass is built, and a bad one stops with a
+``ConfigError`` naming the key, its value and what was expected.
+
+Usage::
+
+    cfg = load_config("configs/tiny.yaml", overrides=["train.batch_size=4"])
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import types
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+import yaml
+
+
+class ConfigError(ValueError):
+    """A configuration key has a value that cannot be used."""
+
+
+# ----------------------------------------------------------------------------------------------
+# Sections
+# ----------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class DataConfig:
+    """Dataset layout, trajectory tokens and the input pipeline (SPEC §2–3)."""
+
+    # Where the dataset lives (reference layout: <data_dir>/train|val/<scene>/<task>). An empty
+    # string means "<workdir>/data", generated from the simulator when `source` is synthetic.
+    data_dir: str = ""
+    # "synthetic": generate the dataset with jparking.sim when data_dir holds none;
+    # "directory": data_dir must already hold a dataset.
+    source: Literal["synthetic", "directory"] = "directory"
+    # Network input size (H, W) after a nearest-neighbour resize (reference `process_dim`).
+    image_size: tuple[int, int] = (256, 256)
+    # Ground-truth waypoint k of frame j is frame min(j + stride*(1+k), last).
+    traj_downsample_stride: int = 3
+    # Waypoints per sample (reference `autoregressive_points`).
+    num_points: int = 30
+    # Items per waypoint in the token sequence: 2 = (x, y), 3 = (x, y, progress).
+    item_number: int = 2
+    # Token bins over [-xy_max, xy_max] (reference `token_nums`).
+    token_nums: int = 1200
+    # Special tokens after the bins: BOS, EOS, PAD (reference `append_token`).
+    append_token: int = 3
+    # Half-range of the token grid in metres.
+    xy_max: float = 12.0
+    # ImageNet normalisation applied after scaling pixels to [0, 1].
+    image_mean: tuple[float, float, float] = (0.485, 0.456, 0.406)
+    image_std: tuple[float, float, float] = (0.229, 0.224, 0.225)
+    # Decode worker processes of the grain pipeline (0: decode in the main process).
+    num_workers: int = 2
+    # Batches prefetched per worker.
+    prefetch_buffer: int = 2
+    # What a bad sample does: "skip" counts and logs it, "error" stops with its reason.
+    on_bad_sample: Literal["skip", "error"] = "skip"
+
+    def __post_init__(self):
+        _positive(self, "traj_downsample_stride", "num_points", "token_nums")
+        _nonnegative(self, "num_workers", "prefetch_buffer")
+        _in(self, "item_number", (2, 3))
+        if self.append_token != 3:
+            _fail(self, "append_token", self.append_token, "3 (BOS, EOS, PAD)")
+        if not self.xy_max > 0:
+            _fail(self, "xy_max", self.xy_max, "a positive number of metres")
+        if min(self.image_size) <= 0:
+            _fail(self, "image_size", self.image_size, "two positive integers (H, W)")
+        if any(s <= 0 for s in self.image_std):
+            _fail(self, "image_std", self.image_std, "three positive numbers")
+
+    @property
+    def bos(self) -> int:
+        return self.token_nums
+
+    @property
+    def eos(self) -> int:
+        return self.token_nums + 1
+
+    @property
+    def pad(self) -> int:
+        return self.token_nums + 2
+
+    @property
+    def vocab_size(self) -> int:
+        return self.token_nums + self.append_token
+
+    @property
+    def seq_len(self) -> int:
+        """Length of a full token sequence: BOS + items + EOS + PAD (63 for the defaults)."""
+        return self.item_number * self.num_points + self.append_token
+
+
+@dataclass(frozen=True)
+class ModelConfig:
+    """The ParkingE2E network (SPEC §4). Every size of every component comes from here."""
+
+    # Camera backbone, truncated at stride 16 (SPEC §4.1).
+    backbone: Literal["efficientnet-b4", "efficientnet-b0"] = "efficientnet-b4"
+    # Scales the backbone's channels and repeats beyond the named variant (1.0 = the variant;
+    # <1 gives a CPU-sized network, which cannot load reference weights).
+    backbone_width_scale: float = 1.0
+    backbone_depth_scale: float = 1.0
+    # Drop-connect rate of the last backbone block (scaled by block index), training only.
+    drop_connect_rate: float = 0.2
+    # Channels of the camera BEV feature (reference `bev_encoder_in_channel`).
+    bev_channels: int = 64
+    # Channels of each ASPP branch in the camera head.
+    aspp_channels: int = 64
+    # ASPP dilation rates of the camera head.
+    aspp_rates: tuple[int, int, int] = (12, 24, 36)
+    # Dropout after the ASPP projection (training only).
+    aspp_dropout: float = 0.5
+    # BEV grid (min, max, resolution) in metres, ego frame (SPEC §4.3).
+    bev_x_bound: tuple[float, float, float] = (-10.0, 10.0, 0.1)
+    bev_y_bound: tuple[float, float, float] = (-10.0, 10.0, 0.1)
+    bev_z_bound: tuple[float, float, float] = (-10.0, 10.0, 20.0)
+    # Depth bins (start, stop, step) in metres of the frustum.
+    d_bound: tuple[float, float, float] = (0.5, 12.5, 0.25)
+    # Stride of the camera feature map w.r.t. the input image (reference `bev_down_sample`).
+    bev_down_sample: int = 8
+    # Predict a per-pixel depth distribution (a second camera head) instead of copying the
+    # feature to every depth bin.
+    use_depth_distribution: bool = False
+    # Side of the square the BEV map is resized to before the BEV encoders.
+    bev_encoder_size: int = 256
+    # Channels of the ResNet-18 stem and of layers 1-3 of the BEV encoders.
+    bev_encoder_channels: tuple[int, int, int] = (64, 128, 256)
+    # Half-side in metres of the square of ones in the target heat map.
+    target_range: float = 1.4
+    # Jitter the target cell uniformly by up to this many metres per axis in training.
+    add_noise_to_target: bool = True
+    target_noise_threshold: float = 0.5
+    # How target and camera BEV features are fused: transformer "query", "plus" or "concat".
+    fusion_method: Literal["query", "plus", "concat"] = "query"
+    # Target-query transformer (SPEC §4.5): width, heads, layers, feed-forward, dropout.
+    query_en_dim: int = 256
+    query_en_heads: int = 4
+    query_en_layers: int = 4
+    query_en_ff: int = 2048
+    query_en_dropout: float = 0.05
+    # Trajectory decoder: "transformer" (tokens) or the "gru" baseline (SPEC §4.9).
+    decoder_method: Literal["transformer", "gru"] = "transformer"
+    tf_de_dim: int = 256
+    tf_de_heads: int = 4
+    tf_de_layers: int = 4
+    tf_de_ff: int = 2048
+    tf_de_dropout: float = 0.1
+    # Dropout after token + positional embedding.
+    tf_de_embed_dropout: float = 0.05
+    # Memory tokens of the trajectory decoder: "channels" (the reference's layout: each fused
+    # channel is a token whose features are the cells) or "cells" (each cell is a token).
+    memory_layout: Literal["channels", "cells"] = "channels"
+    # GRU baseline sizes: MLP hidden widths and the GRU hidden size.
+    gru_mlp: tuple[int, int] = (512, 256)
+    gru_hidden: int = 3000
+    # Compute dtype: "bfloat16" keeps float32 params and float32 softmax/norms.
+    dtype: Literal["float32", "bfloat16"] = "float32"
+    # Depthwise convolution form: "auto" picks per backend (shifted sums on CPU).
+    depthwise_impl: Literal["auto", "conv", "shifted"] = "auto"
+
+    def __post_init__(self):
+        _positive(self, "bev_channels", "aspp_channels", "bev_down_sample", "bev_encoder_size",
+                  "query_en_dim", "query_en_heads", "query_en_layers", "query_en_ff",
+                  "tf_de_dim", "tf_de_heads", "tf_de_layers", "tf_de_ff", "gru_hidden")
+        for name in ("backbone_width_scale", "backbone_depth_scale"):
+            if not getattr(self, name) > 0:
+                _fail(self, name, getattr(self, name), "a positive scale")
+        for name in ("drop_connect_rate", "aspp_dropout", "query_en_dropout", "tf_de_dropout",
+                     "tf_de_embed_dropout"):
+            if not 0.0 <= getattr(self, name) < 1.0:
+                _fail(self, name, getattr(self, name), "a probability in [0, 1)")
+        for name in ("bev_x_bound", "bev_y_bound", "bev_z_bound", "d_bound"):
+            lo, hi, res = getattr(self, name)
+            if not (res > 0 and hi > lo):
+                _fail(self, name, getattr(self, name), "(min, max, step) with max > min, step > 0")
+            cells = (hi - lo) / res
+            if abs(cells - round(cells)) > 1e-6:
+                _fail(self, name, getattr(self, name),
+                      f"a range divisible by its step ({hi} - {lo} is {cells:g} steps)")
+        if self.query_en_dim % self.query_en_heads:
+            _fail(self, "query_en_heads", self.query_en_heads, f"a divisor of query_en_dim={self.query_en_dim}")
+        if self.tf_de_dim % self.tf_de_heads:
+            _fail(self, "tf_de_heads", self.tf_de_heads, f"a divisor of tf_de_dim={self.tf_de_dim}")
+        if self.bev_encoder_size % 16:
+            _fail(self, "bev_encoder_size", self.bev_encoder_size, "a multiple of 16 (the BEV encoder's stride)")
+        if self.target_noise_threshold < 0 or self.target_range <= 0:
+            _fail(self, "target_range", (self.target_range, self.target_noise_threshold),
+                  "target_range > 0 and target_noise_threshold >= 0")
+
+    # Derived sizes ---------------------------------------------------------------------------
+    @property
+    def bev_shape(self) -> tuple[int, int, int]:
+        """Cells of the splat grid along x, y, z."""
+        return tuple(int(round((hi - lo) / res)) for lo, hi, res in
+                     (self.bev_x_bound, self.bev_y_bound, self.bev_z_bound))
+
+    @property
+    def depth_bins(self) -> int:
+        lo, hi, step = self.d_bound
+        return int(round((hi - lo) / step))
+
+    @property
+    def fused_cells(self) -> int:
+        """Cells of the fused BEV token map (256 for the defaults: 16×16)."""
+        return (self.bev_encoder_size // 16) ** 2
+
+    @property
+    def fused_channels(self) -> int:
+        return self.bev_encoder_channels[-1]
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Optimiser, schedule, loop and checkpoints (SPEC §5)."""
+
+    # Epochs over the training split.
+    epochs: int = 40
+    # Global batch, split over all devices of all processes.
+    batch_size: int = 16
+    # Peak learning rate.
+    learning_rate: float = 1e-4
+    # "adam_l2": the reference's Adam with L2 decay added to the gradient; "adamw": decoupled.
+    optimizer: Literal["adam_l2", "adamw"] = "adam_l2"
+    weight_decay: float = 1e-5
+    # "cosine_epoch": cosine annealing stepped once per epoch (reference); "cosine_step" per step.
+    schedule: Literal["cosine_epoch", "cosine_step", "constant"] = "cosine_epoch"
+    # Linear warm-up steps (0: none).
+    warmup_steps: int = 0
+    # Global-norm gradient clipping (0: none).
+    grad_clip_norm: float = 0.0
+    # Validate every this many epochs.
+    val_every_epochs: int = 5
+    # Keep this many best checkpoints by validation loss (plus the latest).
+    keep_best: int = 3
+    # Save a checkpoint every this many steps as well as at each epoch end (0: epochs only).
+    save_every_steps: int = 0
+    # Log metrics every this many steps.
+    log_every_steps: int = 10
+    # Seed of parameters, dropout and the data order.
+    seed: int = 16
+    # Validation samples scored with free-running greedy decoding (0: all).
+    val_greedy_samples: int = 64
+
+    def __post_init__(self):
+        _positive(self, "epochs", "batch_size", "val_every_epochs", "keep_best", "log_every_steps")
+        _nonnegative(self, "warmup_steps", "save_every_steps", "val_greedy_samples")
+        if not self.learning_rate > 0:
+            _fail(self, "learning_rate", self.learning_rate, "a positive number")
+        if self.weight_decay < 0 or self.grad_clip_norm < 0:
+            _fail(self, "weight_decay", (self.weight_decay, self.grad_clip_norm), "non-negative numbers")
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    """The procedural parking world, its car and the expert (SPEC §8)."""
+
+    # Camera rig JSON in the reference's camera_config_right_hand.json format ("" = the
+    # reference car's rig, SPEC §1).
+    camera_config: str = ""
+    # Rendered image size (width, height); the rig's intrinsics are rescaled to it.
+    render_size: tuple[int, int] = (480, 270)
+    # Scenes to draw tasks from (the paper's A, B, C).
+    scenes: tuple[str, ...] = ("A", "B", "C")
+    # Generated tasks for the train and val splits when the dataset is synthetic.
+    train_tasks: int = 200
+    val_tasks: int = 20
+    # Seed of the generated dataset (val lots use disjoint seeds).
+    seed: int = 0
+    # Generator worker processes.
+    workers: int = 2
+    # Car: wheelbase, footprint, rear overhang (rear axle to rear bumper), in metres.
+    wheelbase: float = 2.75
+    length: float = 4.7
+    width: float = 1.9
+    rear_overhang: float = 1.0
+    # Steering limit (deg), steering-rate limit (deg/s), first-order steering lag (s).
+    max_steer_deg: float = 35.0
+    max_steer_rate_deg: float = 60.0
+    steer_lag_s: float = 0.1
+    # Acceleration and braking limits (m/s^2).
+    max_accel: float = 1.5
+    max_brake: float = 3.0
+    # Integration step of the car (s).
+    dt: float = 0.05
+    # Expert: turning radii are drawn from [min_radius_scale, max_radius_scale] × the car's
+    # minimum radius; arc-length sampling step of the path (m) and frames per second of a task.
+    min_radius_scale: float = 1.05
+    max_radius_scale: float = 1.6
+    path_step: float = 0.1
+    expert_speed: float = 1.0
+    record_hz: float = 10.0
+
+    def __post_init__(self):
+        bad = [s for s in self.scenes if s not in ("A", "B", "C")]
+        if bad or not self.scenes:
+            _fail(self, "scenes", self.scenes, "a non-empty subset of A, B, C")
+        _positive(self, "train_tasks", "workers")
+        _nonnegative(self, "val_tasks")
+        for name in ("wheelbase", "length", "width", "max_steer_deg", "max_steer_rate_deg",
+                     "max_accel", "max_brake", "dt", "path_step", "expert_speed", "record_hz"):
+            if not getattr(self, name) > 0:
+                _fail(self, name, getattr(self, name), "a positive number")
+        if not 1.0 <= self.min_radius_scale <= self.max_radius_scale:
+            _fail(self, "min_radius_scale", self.min_radius_scale, "1 <= min_radius_scale <= max_radius_scale")
+        if self.dt > 0.05:
+            _fail(self, "dt", self.dt, "at most 0.05 s")
+
+
+@dataclass(frozen=True)
+class EvalConfig:
+    """Controller and closed-loop episodes (SPEC §7–8)."""
+
+    # Closed-loop episodes and their seed (held-out worlds, disjoint from training seeds).
+    episodes: int = 30
+    seed: int = 1_000_000
+    # Re-plan frequency (reference `trajectory_pub_frequency`, Hz).
+    trajectory_pub_frequency: float = 1.0
+    # Reverse speed target (m/s).
+    target_speed: float = 1.0
+    # Episode time-out (s).
+    timeout_s: float = 60.0
+    # Success: stopped inside the slot with slot-frame errors within these bounds, held this long.
+    max_lateral_error: float = 0.6
+    max_longitudinal_error: float = 1.0
+    max_yaw_error_deg: float = 10.0
+    hold_s: float = 1.0
+    # Rear-wheel-feedback gains on heading error and lateral error.
+    rwf_k_heading: float = 2.0
+    rwf_k_lateral: float = 1.0
+    # Cascade PID: speed loop (throttle/brake) and steering loop (steering rate).
+    speed_kp: float = 1.5
+    speed_ki: float = 0.2
+    speed_kd: float = 0.0
+    steer_kp: float = 8.0
+    steer_ki: float = 0.0
+    steer_kd: float = 0.0
+    # Episodes run in parallel processes.
+    workers: int = 2
+
+    def __post_init__(self):
+        _positive(self, "episodes", "trajectory_pub_frequency", "target_speed", "timeout_s", "workers")
+
+
+@dataclass(frozen=True)
+class Config:
+    data: DataConfig = field(default_factory=DataConfig)
+    model: ModelConfig = field(default_factory=ModelConfig)
+    train: TrainConfig = field(default_factory=TrainConfig)
+    sim: SimConfig = field(default_factory=SimConfig)
+    eval: EvalConfig = field(default_factory=EvalConfig)
+
+    def __post_init__(self):
+        h, w = self.data.image_size
+        stride = 16  # the backbone's deepest stride
+        if h % stride or w % stride:
+            raise ConfigError(f"data.image_size = {list(self.data.image_size)}: expected both sides "
+                              f"divisible by the backbone stride {stride}")
+        if self.model.bev_down_sample != 8:
+            raise ConfigError(f"model.bev_down_sample = {self.model.bev_down_sample}: expected 8 "
+                              "(the camera head's output stride)")
+        m = self.model
+        if m.fusion_method == "query" and m.query_en_dim != m.fused_channels:
+            raise ConfigError(f"model.query_en_dim = {m.query_en_dim}: expected the fused channels "
+                              f"bev_encoder_channels[-1] = {m.fused_channels}")
+        # The trajectory decoder's memory features are the fused cells (reference layout) or the
+        # fused channels (cell-token layout); either must equal its width.
+        need = m.fused_cells if m.memory_layout == "channels" else m.fused_channels
+        if m.decoder_method == "transformer" and m.tf_de_dim != need:
+            what = ("(bev_encoder_size/16)^2 fused cells" if m.memory_layout == "channels"
+                    else "bev_encoder_channels[-1] fused channels")
+            raise ConfigError(f"model.tf_de_dim = {m.tf_de_dim}: expected {need}, the {what} of "
+                              f"memory_layout '{m.memory_layout}'")
+
+    def to_dict(self) -> dict[str, Any]:
+        return _to_plain(dataclasses.asdict(self))
+
+    def replace(self, **sections) -> "Config":
+        return dataclasses.replace(self, **sections)
+
+
+SECTIONS = {"data": DataConfig, "model": ModelConfig, "train": TrainConfig, "sim": SimConfig,
+            "eval": EvalConfig}
+
+
+# ----------------------------------------------------------------------------------------------
+# The reference's flat training_real.yaml
+# ----------------------------------------------------------------------------------------------
+
+# reference key -> (section, field); a callable value converts the reference's value.
+REFERENCE_KEYS: dict[str, tuple[str, str]] = {
+    "data_dir": ("data", "data_dir"),
+    "process_dim": ("data", "image_size"),
+    "traj_downsample_stride": ("data", "traj_downsample_stride"),
+    "autoregressive_points": ("data", "num_points"),
+    "item_number": ("data", "item_number"),
+    "token_nums": ("data", "token_nums"),
+    "append_token": ("data", "append_token"),
+    "xy_max": ("data", "xy_max"),
+    "num_workers": ("data", "num_workers"),
+    "backbone": ("model", "backbone"),
+    "bev_encoder_in_channel": ("model", "bev_channels"),
+    "bev_x_bound": ("model", "bev_x_bound"),
+    "bev_y_bound": ("model", "bev_y_bound"),
+    "bev_z_bound": ("model", "bev_z_bound"),
+    "d_bound": ("model", "d_bound"),
+    "bev_down_sample": ("model", "bev_down_sample"),
+    "use_depth_distribution": ("model", "use_depth_distribution"),
+    "target_range": ("model", "target_range"),
+    "add_noise_to_target": ("model", "add_noise_to_target"),
+    "target_noise_threshold": ("model", "target_noise_threshold"),
+    "fusion_method": ("model", "fusion_method"),
+    "decoder_method": ("model", "decoder_method"),
+    "query_en_dim": ("model", "query_en_dim"),
+    "query_en_heads": ("model", "query_en_heads"),
+    "query_en_layers": ("model", "query_en_layers"),
+    "query_en_dropout": ("model", "query_en_dropout"),
+    "tf_de_dim": ("model", "tf_de_dim"),
+    "tf_de_heads": ("model", "tf_de_heads"),
+    "tf_de_layers": ("model", "tf_de_layers"),
+    "tf_de_dropout": ("model", "tf_de_dropout"),
+    "epochs": ("train", "epochs"),
+    "batch_size": ("train", "batch_size"),
+    "learning_rate": ("train", "learning_rate"),
+    "weight_decay": ("train", "weight_decay"),
+    "check_val_every_n_epoch": ("train", "val_every_epochs"),
+    "log_every_n_steps": ("train", "log_every_steps"),
+    "seed": ("train", "seed"),
+    "trajectory_pub_frequency": ("eval", "trajectory_pub_frequency"),
+}
+
+# Keys of the reference file that describe things jparking derives or does not have (paths of
+# its logger, CARLA map names, sizes fixed by the architecture); they are accepted and ignored.
+REFERENCE_IGNORED = {
+    "log_dir", "checkpoint_dir", "log_every_n_steps_val", "training_map", "validation_map",
+    "future_frame_nums", "hist_frame_nums", "image_crop", "use_fuzzy_target", "seg_classes",
+    "seg_vehicle_weights", "query_en_bev_length", "tf_en_dim", "tf_en_heads", "tf_en_layers",
+    "tf_en_dropout", "tf_en_bev_length", "tf_en_motion_length", "tf_de_tgt_dim",
+    "tf_de_motion_length", "num_gpus", "resume_path", "bev_encoder_out_channel",
+}
+
+
+def from_reference_dict(flat: dict[str, Any], source: str = "<dict>") -> Config:
+    """Map the reference's flat config keys onto jparking's sections."""
+    sections: dict[str, dict[str, Any]] = {name: {} for name in SECTIONS}
+    for key, value in flat.items():
+        if key in REFERENCE_KEYS:
+            section, name = REFERENCE_KEYS[key]
+            sections[section][name] = value
+        elif key not in REFERENCE_IGNORED:
+            raise ConfigError(f"{source}: unknown reference key '{key}' (value {value!r}); expected "
+                              f"one of {sorted(REFERENCE_KEYS) + sorted(REFERENCE_IGNORED)}")
+    return from_dict(sections, source)
+
+
+# ----------------------------------------------------------------------------------------------
+# Loading
+# ----------------------------------------------------------------------------------------------
+
+
+def from_dict(raw: dict[str, Any], source: str = "<dict>") -> Config:
+    """Build a Config from a nested dict (section -> field -> value) over the defaults."""
+    if raw is None:
+        raw = {}
+    if not isinstance(raw, dict):
+        raise ConfigError(f"{source}: expected a mapping of sections, got {type(raw).__name__}")
+    unknown = set(raw) - set(SECTIONS)
+    if unknown:
+        raise ConfigError(f"{source}: unknown section(s) {sorted(unknown)}; expected {sorted(SECTIONS)}")
+    built = {}
+    for name, cls in SECTIONS.items():
+        values = raw.get(name) or {}
+        if not isinstance(values, dict):
+            raise ConfigError(f"{source}: section '{name}' must be a mapping, got {values!r}")
+        built[name] = _build(cls, values, f"{source}: {name}")
+    try:
+        return Config(**built)
+    except ConfigError as e:
+        raise ConfigError(f"{source}: {e}") from None
+
+
+def load_config(path: str | Path | None = None, overrides: list[str] | tuple[str, ...] = ()) -> Config:
+    """Load a YAML config (ours, or the reference's flat one) and apply `key=value` overrides.
+
+    Overrides use dotted names (`train.batch_size=4`); values are parsed as YAML.
+    """
+    raw: dict[str, Any] = {}
+    source = "<defaults>"
+    if path is not None:
+        source = str(path)
+        try:
+            text = Path(path).read_text()
+        except OSError as e:
+            raise ConfigError(f"cannot read config file {path}: {e.strerror}") from None
+        try:
+            raw = yaml.safe_load(text) or {}
+        except yaml.YAMLError as e:
+            raise ConfigError(f"{path}: invalid YAML: {e}") from None
+        if not isinstance(raw, dict):
+            raise ConfigError(f"{path}: expected a mapping at the top level")
+    flat = bool(raw) and not (set(raw) & set(SECTIONS))
+    if flat:
+        base = from_reference_dict(raw, source).to_dict()
+    else:
+        base = {k: dict(v or {}) if isinstance(v, dict) else v for k, v in raw.items()}
+    for item in overrides:
+        if "=" not in item:
+            raise ConfigError(f"override '{item}': expected section.key=value")
+        key, value = item.split("=", 1)
+        parts = key.strip().split(".")
+        if len(parts) != 2:
+            raise ConfigError(f"override '{item}': expected section.key=value, e.g. train.batch_size=4")
+        section, name = parts
+        if section not in SECTIONS:
+            raise ConfigError(f"override '{item}': unknown section '{section}'; expected {sorted(SECTIONS)}")
+        base.setdefault(section, {})
+        if not isinstance(base[section], dict):
+            raise ConfigError(f"{source}: section '{section}' must be a mapping")
+        base[section][name] = yaml.safe_load(value)
+    return from_dict(base, source if not overrides else f"{source} (+ overrides)")
+
+
+def save_config(cfg: Config, path: str | Path) -> None:
+    Path(path).write_text(yaml.safe_dump(cfg.to_dict(), sort_keys=False))
+
+
+# ----------------------------------------------------------------------------------------------
+# Validation helpers
+# ----------------------------------------------------------------------------------------------
+
+
+def _build(cls, values: dict[str, Any], where: str):
+    hints = typing.get_type_hints(cls)
+    names = {f.name for f in dataclasses.fields(cls)}
+    unknown = set(values) - names
+    if unknown:
+        raise ConfigError(f"{where}: unknown key(s) {sorted(unknown)}; expected some of {sorted(names)}")
+    converted = {k: _coerce(v, hints[k], f"{where}.{k}") for k, v in values.items()}
+    try:
+        return cls(**converted)
+    except ConfigError as e:
+        raise ConfigError(f"{where}.{e}") from None
+
+
+def _coerce(value: Any, hint: Any, key: str) -> Any:
+    origin = typing.get_origin(hint)
+    args = typing.get_args(hint)
+    if origin is Literal:
+        if value not in args:
+            raise ConfigError(f"{key} = {value!r}: expected one of {list(args)}")
+        return value
+    if origin in (types.UnionType, typing.Union):
+        for arg in args:
+            try:
+                return _coerce(value, arg, key)
+            except ConfigError:
+                pass
+        raise ConfigError(f"{key} = {value!r}: expected {hint}")
+    if origin is tuple:
+        if not isinstance(value, (list, tuple)):
+            raise ConfigError(f"{key} = {value!r}: expected a list")
+        if len(args) == 2 and args[1] is Ellipsis:
+            return tuple(_coerce(v, args[0], key) for v in value)
+        if len(value) != len(args):
+            raise ConfigError(f"{key} = {value!r}: expected a list of {len(args)} values")
+        return tuple(_coerce(v, a, key) for v, a in zip(value, args))
+    if hint is bool:
+        if not isinstance(value, bool):
+            raise ConfigError(f"{key} = {value!r}: expected true or false")
+        return value
+    if hint is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(f"{key} = {value!r}: expected an integer")
+        return value
+    if hint is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+            raise ConfigError(f"{key} = {value!r}: expected a finite number")
+        return float(value)
+    if hint is str:
+        if not isinstance(value, str):
+            raise ConfigError(f"{key} = {value!r}: expected a string")
+        return value
+    raise ConfigError(f"{key}: unsupported type {hint}")
+
+
+def _fail(obj, name: str, value: Any, expected: str):
+    raise ConfigError(f"{name} = {value!r}: expected {expected}")
+
+
+def _positive(obj, *names: str):
+    for name in names:
+        if not getattr(obj, name) > 0:
+            _fail(obj, name, getattr(obj, name), "a positive value")
+
+
+def _nonnegative(obj, *names: str):
+    for name in names:
+        if getattr(obj, name) < 0:
+            _fail(obj, name, getattr(obj, name), "a non-negative value")
+
+
+def _in(obj, name: str, allowed: tuple):
+    if getattr(obj, name) not in allowed:
+        _fail(obj, name, getattr(obj, name), f"one of {list(allowed)}")
+
+
+def _to_plain(x):
+    if isinstance(x, dict):
+        return {k: _to_plain(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_to_plain(v) for v in x]
+    return x

@@ -1,0 +1,71 @@
+"""Trajectory tokens (SPEC §3), vectorised numpy.
+
+Ser(v) = trunc(((v + xy_max) / (2·xy_max)) · (N − 1)) and its inverse
+v = t / (N − 1) · 2·xy_max − xy_max. A sequence is [BOS, x1, y1, (p1), …, EOS, PAD, …] of length
+item_number·points + 3, with BOS = N, EOS = N + 1, PAD = N + 2.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def tokenize(values: np.ndarray, token_nums: int = 1200, xy_max: float = 12.0) -> np.ndarray:
+    """Metres -> integer bins (truncation toward zero, as the reference's int cast)."""
+    v = np.asarray(values, dtype=np.float64)
+    if np.any(np.abs(v) > xy_max):
+        raise ValueError(f"value {float(np.max(np.abs(v))):.3f} outside ±{xy_max} m cannot be tokenized")
+    return np.trunc((v + xy_max) / (2 * xy_max) * (token_nums - 1)).astype(np.int32)
+
+
+def detokenize(tokens: np.ndarray, token_nums: int = 1200, xy_max: float = 12.0) -> np.ndarray:
+    """Integer bins -> metres (float32)."""
+    t = np.asarray(tokens, dtype=np.float64)
+    return (t / (token_nums - 1) * 2 * xy_max - xy_max).astype(np.float32)
+
+
+def progress(frames: np.ndarray, last: int, left: bool) -> np.ndarray:
+    """Signed progress of task frames: (last − frame) / last, 1 at the task start falling to 0
+    at its end, negative for `_left` tasks."""
+    p = (last - np.asarray(frames, dtype=np.float64)) / max(last, 1)
+    return -p if left else p
+
+
+def make_sequence(points: np.ndarray, num_valid: int, *, token_nums: int = 1200, xy_max: float = 12.0,
+                  item_number: int = 2, progress_values: np.ndarray | None = None) -> np.ndarray:
+    """Build the token sequence of one trajectory.
+
+    points: (P, 2) ego-frame metres; only the first `num_valid` are tokenized.
+    progress_values: (P,) in [-1, 1] when item_number == 3.
+    Returns (item_number·P + 3,) int32.
+    """
+    num_points = points.shape[0]
+    bos, eos, pad = token_nums, token_nums + 1, token_nums + 2
+    seq = np.full(item_number * num_points + 3, pad, dtype=np.int32)
+    items = [tokenize(points[:num_valid, 0], token_nums, xy_max),
+             tokenize(points[:num_valid, 1], token_nums, xy_max)]
+    if item_number == 3:
+        if progress_values is None:
+            raise ValueError("item_number 3 needs progress values")
+        items.append(tokenize(progress_values[:num_valid], token_nums, 1.0))  # over [-1, 1]
+    body = np.stack(items, axis=-1).reshape(-1)
+    seq[0] = bos
+    seq[1:1 + body.size] = body
+    seq[1 + body.size] = eos
+    return seq
+
+
+def sequence_to_points(seq: np.ndarray, *, token_nums: int = 1200, xy_max: float = 12.0,
+                       item_number: int = 2) -> tuple[np.ndarray, int]:
+    """Decode a token sequence (with or without a leading BOS) to (points (k, 2), k).
+
+    Stops at the first special token (>= token_nums), keeping whole points only.
+    """
+    seq = np.asarray(seq)
+    if seq.size and seq[0] == token_nums:
+        seq = seq[1:]
+    special = np.nonzero(seq >= token_nums)[0]
+    n = int(special[0]) if special.size else seq.size
+    n -= n % item_number
+    vals = detokenize(seq[:n], token_nums, xy_max).reshape(-1, item_number)
+    return vals[:, :2], vals.shape[0]
