@@ -1,0 +1,223 @@
+"""The paper's metrics (SPEC §6), numpy only. Formulas: docs/metrics.md.
+
+Open loop (per sample, ego-frame metres): L2, Hausdorff and Fourier difference between a
+predicted and a ground-truth trajectory. Closed loop (per group of episodes): PSR, NSR, PVR,
+collision and time-out rates, APE, AOE, APT and APS from a list of `EpisodeOutcome`s.
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+from dataclasses import asdict, dataclass
+from typing import Iterable, Sequence
+
+import numpy as np
+
+# Ground-truth steps shorter than this end the trajectory (its stationary tail), metres.
+STATIONARY_STEP_M = 1e-3
+# Fourier descriptors compared: the magnitudes of the first FOURIER_TERMS DFT coefficients.
+FOURIER_TERMS = 10
+
+
+# ----------------------------------------------------------------------------------------------
+# Open loop
+# ----------------------------------------------------------------------------------------------
+
+
+def moving_length(points: np.ndarray, num_valid: np.ndarray, min_step: float = STATIONARY_STEP_M) -> np.ndarray:
+    """Valid points left after cutting the stationary tail, per row.
+
+    points (B, P, 2) ego frame, num_valid (B,). Step k is |p_k − p_{k−1}| with p_0 = the ego
+    origin; the result is the 1-based index of the last valid point whose step is >= min_step
+    (0 when none moves).
+    """
+    points = np.asarray(points, np.float64)
+    b, p, _ = points.shape
+    prev = np.concatenate([np.zeros((b, 1, 2)), points[:, :-1]], axis=1)
+    step = np.linalg.norm(points - prev, axis=-1)  # (B, P)
+    k = np.arange(1, p + 1)
+    moving = (step >= min_step) & (k[None, :] <= np.asarray(num_valid)[:, None])
+    return np.max(np.where(moving, k[None, :], 0), axis=1)
+
+
+def fourier_descriptor(points: np.ndarray, n: int, terms: int = FOURIER_TERMS) -> np.ndarray:
+    """|DFT(x + iy)|[:terms] of the first n points of each row: (B, P, 2) -> (B, terms).
+
+    The DFT is taken over max(n, terms) samples, the n points followed by zeros (numpy's `fft(z,
+    n=...)` padding), so prediction and ground truth are always transformed at the same length
+    and a short trajectory still yields `terms` coefficients.
+    """
+    z = points[:, :n, 0] + 1j * points[:, :n, 1]
+    return np.abs(np.fft.fft(z, n=max(n, terms), axis=-1)[:, :terms])
+
+
+def open_loop_metrics(pred_points: np.ndarray, pred_valid: np.ndarray, gt_points: np.ndarray,
+                      gt_valid: np.ndarray) -> dict[str, np.ndarray]:
+    """Per-sample open-loop metrics (SPEC §6).
+
+    pred_points, gt_points: (B, P, 2) ego-frame metres; pred_valid, gt_valid: (B,) point counts.
+    The compared points are the first n = min(pred_valid, moving_length(gt)) of both (the ground
+    truth's stationary tail cut first). Returns {"l2", "hausdorff", "fourier"}: (B,) float64,
+    NaN for rows with n = 0.
+      l2        = mean_k |pred_k − gt_k|
+      hausdorff = max(max_i min_j |pred_i − gt_j|, max_j min_i |pred_i − gt_j|)
+      fourier   = ‖ fourier_descriptor(gt) − fourier_descriptor(pred) ‖₂
+    """
+    pred = np.asarray(pred_points, np.float64)
+    gt = np.asarray(gt_points, np.float64)
+    if pred.shape != gt.shape or pred.ndim != 3 or pred.shape[-1] != 2:
+        raise ValueError(f"expected pred and gt points of one shape (B, P, 2), got {pred.shape} and {gt.shape}")
+    b, p, _ = pred.shape
+    n = np.minimum(np.clip(np.asarray(pred_valid), 0, p), moving_length(gt, np.clip(np.asarray(gt_valid), 0, p)))
+    mask = np.arange(p)[None, :] < n[:, None]  # (B, P)
+    empty = n == 0
+
+    dist = np.linalg.norm(pred - gt, axis=-1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        l2 = np.where(mask, dist, 0.0).sum(1) / n
+
+    # Pairwise distances (B, P_pred, P_gt); invalid pairs at +inf so they never are a minimum.
+    pair = np.linalg.norm(pred[:, :, None, :] - gt[:, None, :, :], axis=-1)
+    valid_pair = mask[:, :, None] & mask[:, None, :]
+    pair = np.where(valid_pair, pair, np.inf)
+    pred_to_gt = np.where(mask, pair.min(2), -np.inf).max(1)
+    gt_to_pred = np.where(mask, pair.min(1), -np.inf).max(1)
+    hausdorff = np.maximum(pred_to_gt, gt_to_pred)
+
+    fourier = np.full(b, np.nan)
+    for length in np.unique(n[~empty]):  # rows of one length share one batched FFT
+        rows = n == length
+        fourier[rows] = np.linalg.norm(fourier_descriptor(gt[rows], int(length))
+                                       - fourier_descriptor(pred[rows], int(length)), axis=-1)
+
+    l2[empty] = np.nan
+    hausdorff = np.where(empty, np.nan, hausdorff)
+    return {"l2": l2, "hausdorff": hausdorff, "fourier": fourier}
+
+
+def mean_metrics(metrics: dict[str, np.ndarray]) -> dict[str, float]:
+    """Mean of each per-sample metric, ignoring NaN (NaN when a metric has no finite value)."""
+    out = {}
+    for key, values in metrics.items():
+        values = np.asarray(values, np.float64)
+        out[key] = float(np.nanmean(values)) if np.any(~np.isnan(values)) else math.nan
+    return out
+
+
+# ----------------------------------------------------------------------------------------------
+# Closed loop
+# ----------------------------------------------------------------------------------------------
+
+# Every episode ends in exactly one of these classes (docs/metrics.md):
+#   success   stopped (held >= hold_s) with the slot-frame errors within the thresholds
+#   violation stopped with the car's centre inside the target slot but an error over a threshold
+#   no_slot   stopped with the car's centre outside the target slot
+#   collision the footprint touched an obstacle or wall
+#   timeout   none of the above before timeout_s
+OUTCOMES = ("success", "violation", "no_slot", "collision", "timeout")
+
+
+@dataclass(frozen=True)
+class EpisodeOutcome:
+    """How one closed-loop episode ended.
+
+    Errors are those of the final pose in the target slot's frame (x along the parked car's
+    heading, y to its left, origin at the slot centre), measured at the car's footprint centre.
+    time_s is the time the car came to its final stop (before the hold), or of the collision or
+    time-out.
+    """
+
+    scene: str
+    outcome: str
+    time_s: float
+    lateral_m: float
+    longitudinal_m: float
+    yaw_deg: float
+
+    def __post_init__(self):
+        if self.outcome not in OUTCOMES:
+            raise ValueError(f"outcome = {self.outcome!r}: expected one of {list(OUTCOMES)}")
+
+    @property
+    def position_error_m(self) -> float:
+        return math.hypot(self.lateral_m, self.longitudinal_m)
+
+    @property
+    def orientation_error_deg(self) -> float:
+        return abs(self.yaw_deg)
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def classify_stop(lateral_m: float, longitudinal_m: float, yaw_deg: float, slot_width: float,
+                  slot_depth: float, max_lateral: float, max_longitudinal: float, max_yaw_deg: float) -> str:
+    """Outcome of a held stop from the slot-frame errors of the car's centre: success,
+    violation (centre inside the slot rectangle, an error over its threshold) or no_slot."""
+    if abs(lateral_m) <= max_lateral and abs(longitudinal_m) <= max_longitudinal and abs(yaw_deg) <= max_yaw_deg:
+        return "success"
+    if abs(lateral_m) <= slot_width / 2 and abs(longitudinal_m) <= slot_depth / 2:
+        return "violation"
+    return "no_slot"
+
+
+def parking_score(outcome: EpisodeOutcome, max_lateral: float, max_longitudinal: float,
+                  max_yaw_deg: float) -> float:
+    """Score of one episode, 0–100: 0 unless a success; a success scores
+    50 + 25·(1 − e_p / τ_p) + 25·(1 − e_o / τ_o), with e_p the position error, τ_p =
+    hypot(max_lateral, max_longitudinal) (the largest e_p a success can have), e_o the orientation
+    error and τ_o = max_yaw_deg; each bracket clipped to [0, 1]."""
+    if outcome.outcome != "success":
+        return 0.0
+    tau_p = math.hypot(max_lateral, max_longitudinal)
+    pos = min(max(1.0 - outcome.position_error_m / tau_p, 0.0), 1.0)
+    ori = min(max(1.0 - outcome.orientation_error_deg / max_yaw_deg, 0.0), 1.0)
+    return 50.0 + 25.0 * pos + 25.0 * ori
+
+
+def closed_loop_metrics(outcomes: Sequence[EpisodeOutcome], max_lateral: float = 0.6,
+                        max_longitudinal: float = 1.0, max_yaw_deg: float = 10.0) -> dict[str, float]:
+    """The paper's Table I metrics over a group of N episodes (docs/metrics.md):
+
+    psr, nsr, pvr, collision_rate, timeout_rate = 100 · (episodes of that class) / N  [%]
+    ape_m   = mean position error of the successes     (NaN without a success)
+    aoe_deg = mean orientation error of the successes  (NaN without a success)
+    apt_s   = mean time to the final stop of the successes (NaN without a success)
+    aps     = mean parking_score over all N episodes   [0–100]
+    episodes = N. The five rates sum to 100. An empty group gives NaN everywhere, episodes 0.
+    """
+    outcomes = list(outcomes)
+    n = len(outcomes)
+    keys = ("psr", "nsr", "pvr", "collision_rate", "timeout_rate", "ape_m", "aoe_deg", "apt_s", "aps")
+    if n == 0:
+        return {**{k: math.nan for k in keys}, "episodes": 0}
+    count = {c: sum(o.outcome == c for o in outcomes) for c in OUTCOMES}
+    wins = [o for o in outcomes if o.outcome == "success"]
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # mean of no successes is NaN on purpose
+        ape = float(np.mean([o.position_error_m for o in wins])) if wins else math.nan
+        aoe = float(np.mean([o.orientation_error_deg for o in wins])) if wins else math.nan
+        apt = float(np.mean([o.time_s for o in wins])) if wins else math.nan
+    aps = float(np.mean([parking_score(o, max_lateral, max_longitudinal, max_yaw_deg) for o in outcomes]))
+    return {
+        "psr": 100.0 * count["success"] / n,
+        "nsr": 100.0 * count["no_slot"] / n,
+        "pvr": 100.0 * count["violation"] / n,
+        "collision_rate": 100.0 * count["collision"] / n,
+        "timeout_rate": 100.0 * count["timeout"] / n,
+        "ape_m": ape,
+        "aoe_deg": aoe,
+        "apt_s": apt,
+        "aps": aps,
+        "episodes": n,
+    }
+
+
+def metrics_by_scene(outcomes: Iterable[EpisodeOutcome], **thresholds) -> dict[str, dict[str, float]]:
+    """closed_loop_metrics per scene (sorted) and over all episodes ("overall")."""
+    outcomes = list(outcomes)
+    out = {s: closed_loop_metrics([o for o in outcomes if o.scene == s], **thresholds)
+           for s in sorted({o.scene for o in outcomes})}
+    out["overall"] = closed_loop_metrics(outcomes, **thresholds)
+    return out
