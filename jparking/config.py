@@ -509,7 +509,8 @@ def load_config(path: str | Path | None = None, overrides: list[str] | tuple[str
             raise ConfigError(f"{path}: invalid YAML: {e}") from None
         if not isinstance(raw, dict):
             raise ConfigError(f"{path}: expected a mapping at the top level")
-    flat = bool(raw) and not (set(raw) & set(SECTIONS))
+    # The reference's file is flat: no section names and no nested mappings.
+    flat = bool(raw) and not (set(raw) & set(SECTIONS)) and not any(isinstance(v, dict) for v in raw.values())
     if flat:
         base = from_reference_dict(raw, source).to_dict()
     else:

@@ -1,0 +1,215 @@
+"""Reader of the reference's on-disk dataset layout (SPEC §2).
+
+```
+<data_dir>/<split>/<scene>/<task>/
+    camera_config_right_hand.json
+    rgb_front/0000.png rgb_left/0000.png rgb_right/0000.png rgb_rear/0000.png ...
+    measurements/0000.json      {"x","y","z","roll","yaw","pitch"}: the ego's world pose (degrees)
+```
+
+`scan_split` turns every (task, frame) into a `Sample` with its ground-truth waypoints in the
+ego frame of that frame, its token sequence and its target point. Nothing is decoded here except
+the PNG headers; images are decoded by the input pipeline's workers.
+
+Bad input never gives a silent wrong sample: a whole task is skipped (with `on_bad_sample="skip"`)
+or the scan stops (`"error"`) when its camera config is missing or invalid, a measurement is
+missing, truncated or lacks pose fields, the frame numbering has a gap, or a PNG is missing or
+not a readable PNG of the configured size; a single frame is skipped when its trajectory leaves
+±xy_max. Every skip is returned as a `Skip` naming the task, the frame and the reason.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import logging
+import re
+import struct
+from pathlib import Path
+
+import numpy as np
+
+from jparking import geometry, tokens
+from jparking.config import DataConfig
+
+log = logging.getLogger(__name__)
+
+POSE_KEYS = ("x", "y", "z", "roll", "yaw", "pitch")
+_FRAME_RE = re.compile(r"^(\d{4})\.json$")
+_PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+
+
+class DatasetError(ValueError):
+    """The dataset on disk cannot be read as the reference layout."""
+
+
+@dataclasses.dataclass(frozen=True)
+class Sample:
+    """One training sample: frame `frame` of task `task_dir` (paths are strings for pickling)."""
+
+    task_dir: str
+    frame: int
+    image_paths: tuple[str, str, str, str]  # front, left, right, rear
+    points: np.ndarray  # (P, 2) float32 ego-frame waypoints, padded by repeating the last
+    num_points: int  # valid waypoints (<= P)
+    tokens: np.ndarray  # (item_number·P + 3,) int32
+    target: np.ndarray  # (2,) float32 target (last frame) in this frame's ego frame
+    intrinsics: np.ndarray  # (4, 3, 3) float32, rescaled to DataConfig.image_size
+    extrinsics: np.ndarray  # (4, 4, 4) float32 veh2cam
+    index: int = -1  # position in the split (scene, task, frame order)
+
+    @property
+    def name(self) -> str:
+        return f"{self.task_dir}#{self.frame:04d}"
+
+
+@dataclasses.dataclass(frozen=True)
+class Skip:
+    task: str
+    frame: int | None  # None: the whole task
+    reason: str
+
+    def __str__(self) -> str:
+        where = self.task if self.frame is None else f"{self.task} frame {self.frame:04d}"
+        return f"{where}: {self.reason}"
+
+
+def list_tasks(data_dir: str | Path, split: str) -> list[Path]:
+    """Task folders of a split, sorted by scene then task name."""
+    root = Path(data_dir) / split
+    if not root.is_dir():
+        raise DatasetError(f"{root}: no '{split}' split folder (expected <data_dir>/{split}/<scene>/<task>)")
+    tasks = [t for scene in sorted(p for p in root.iterdir() if p.is_dir())
+             for t in sorted(p for p in scene.iterdir() if p.is_dir())]
+    return tasks
+
+
+def scan_split(data_dir: str | Path, split: str, cfg: DataConfig) -> tuple[list[Sample], list[Skip]]:
+    """Every sample of a split, ordered by scene, task and frame, and the skips with reasons."""
+    samples: list[Sample] = []
+    skips: list[Skip] = []
+    tasks = list_tasks(data_dir, split)
+    if not tasks:
+        raise DatasetError(f"{Path(data_dir) / split}: no task folders")
+    for task in tasks:
+        try:
+            got, frame_skips = read_task(task, cfg)
+        except DatasetError as e:
+            if cfg.on_bad_sample == "error":
+                raise
+            skip = Skip(str(task), None, str(e).removeprefix(f"{task}: "))
+            log.warning("skipping %s", skip)
+            skips.append(skip)
+            continue
+        for s in frame_skips:
+            if cfg.on_bad_sample == "error":
+                raise DatasetError(str(s))
+            log.warning("skipping %s", s)
+        samples.extend(got)
+        skips.extend(frame_skips)
+    samples = [dataclasses.replace(s, index=i) for i, s in enumerate(samples)]
+    return samples, skips
+
+
+def read_task(task: Path, cfg: DataConfig) -> tuple[list[Sample], list[Skip]]:
+    """All samples of one task folder; raises DatasetError for a task-level defect."""
+    cam_file = task / "camera_config_right_hand.json"
+    if not cam_file.is_file():
+        raise DatasetError(f"{task}: missing camera_config_right_hand.json")
+    try:
+        cam_cfg = geometry.load_camera_config(cam_file)
+    except (ValueError, FileNotFoundError) as e:
+        raise DatasetError(f"{task}: {e}") from None
+    poses = _read_poses(task)
+    n = len(poses)
+    native = [(cam_cfg[c]["intrinsics"]["height"], cam_cfg[c]["intrinsics"]["width"]) for c in geometry.CAMERAS]
+    image_paths = []
+    for f in range(n):
+        paths = tuple(str(task / folder / f"{f:04d}.png") for folder in geometry.CAMERA_FOLDERS)
+        for p, size in zip(paths, native):
+            _check_png(Path(p), size)
+        image_paths.append(paths)
+    intrinsics, extrinsics, _ = geometry.camera_matrices(cam_cfg, cfg.image_size)
+    intrinsics = intrinsics.astype(np.float32)
+    extrinsics = extrinsics.astype(np.float32)
+
+    left = task.name.endswith("_left")
+    last = n - 1
+    samples, skips = [], []
+    for j in range(n):
+        frames = np.minimum(j + cfg.traj_downsample_stride * (1 + np.arange(cfg.num_points)), last)
+        reach = np.nonzero(frames == last)[0]
+        num_valid = int(reach[0]) + 1 if reach.size else cfg.num_points
+        frames = frames[:num_valid]
+        ego = poses[j]
+        xy = geometry.world_to_ego(ego, poses[frames][:, :3, 3])[:, :2]
+        target = geometry.world_to_ego(ego, poses[last][:3, 3])[:2]
+        if np.any(np.abs(xy) > cfg.xy_max) or np.any(np.abs(target) > cfg.xy_max):
+            worst = float(max(np.abs(xy).max(), np.abs(target).max()))
+            skips.append(Skip(str(task), j, f"trajectory reaches {worst:.2f} m, beyond xy_max ±{cfg.xy_max} m"))
+            continue
+        points = np.empty((cfg.num_points, 2), np.float32)
+        points[:num_valid] = xy
+        points[num_valid:] = xy[-1]
+        prog = tokens.progress(frames, last, left) if cfg.item_number == 3 else None
+        seq = tokens.make_sequence(points, num_valid, token_nums=cfg.token_nums, xy_max=cfg.xy_max,
+                                   item_number=cfg.item_number, progress_values=prog)
+        samples.append(Sample(str(task), j, image_paths[j], points, num_valid, seq,
+                              target.astype(np.float32), intrinsics, extrinsics))
+    return samples, skips
+
+
+def _read_poses(task: Path) -> np.ndarray:
+    """World poses (F, 4, 4) of measurements/0000.json ...; checks numbering and fields."""
+    mdir = task / "measurements"
+    if not mdir.is_dir():
+        raise DatasetError(f"{task}: missing measurements/ folder")
+    names = sorted(p.name for p in mdir.iterdir() if p.suffix == ".json")
+    frames = []
+    for name in names:
+        m = _FRAME_RE.match(name)
+        if not m:
+            raise DatasetError(f"{task}: measurements/{name} is not a 4-digit frame name")
+        frames.append(int(m.group(1)))
+    if not frames:
+        raise DatasetError(f"{task}: measurements/ holds no frames")
+    expected = list(range(len(frames)))
+    if frames != expected:
+        missing = sorted(set(range(max(frames) + 1)) - set(frames))
+        raise DatasetError(f"{task}: gap in frame numbering, missing measurements/"
+                           f"{', '.join(f'{f:04d}.json' for f in missing[:5])}")
+    poses = np.empty((len(frames), 4, 4))
+    for f in frames:
+        path = mdir / f"{f:04d}.json"
+        try:
+            rec = json.loads(path.read_text())
+        except (json.JSONDecodeError, UnicodeDecodeError) as e:
+            raise DatasetError(f"{task}: measurements/{f:04d}.json is not valid JSON ({e})") from None
+        if not isinstance(rec, dict):
+            raise DatasetError(f"{task}: measurements/{f:04d}.json is not a JSON object")
+        missing = [k for k in POSE_KEYS if k not in rec]
+        if missing:
+            raise DatasetError(f"{task}: measurements/{f:04d}.json lacks pose field(s) {missing}")
+        try:
+            poses[f] = geometry.pose_dict_to_matrix({k: float(rec[k]) for k in POSE_KEYS})
+        except (TypeError, ValueError):
+            raise DatasetError(f"{task}: measurements/{f:04d}.json has a non-numeric pose field") from None
+    return poses
+
+
+def _check_png(path: Path, size_hw: tuple[int, int]) -> None:
+    """A cheap check that `path` is a PNG of the expected size (reads only its header)."""
+    rel = "/".join(path.parts[-2:])
+    try:
+        with open(path, "rb") as fh:
+            head = fh.read(24)
+    except FileNotFoundError:
+        raise DatasetError(f"{path.parent.parent}: missing image {rel}") from None
+    except OSError as e:
+        raise DatasetError(f"{path.parent.parent}: unreadable image {rel} ({e.strerror})") from None
+    if len(head) < 24 or head[:8] != _PNG_SIGNATURE or head[12:16] != b"IHDR":
+        raise DatasetError(f"{path.parent.parent}: {rel} is not a readable PNG")
+    w, h = struct.unpack(">II", head[16:24])
+    if (h, w) != tuple(size_hw):
+        raise DatasetError(f"{path.parent.parent}: {rel} is {w}×{h}, the camera config says "
+                           f"{size_hw[1]}×{size_hw[0]}")

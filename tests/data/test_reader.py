@@ -1,0 +1,167 @@
+"""The dataset reader against values computed independently in the test."""
+
+import json
+import math
+import shutil
+import subprocess
+import sys
+
+import cv2
+import numpy as np
+import pytest
+
+from jparking.config import DataConfig, load_config
+from jparking.data.reader import DatasetError, scan_split
+from jparking.data.pipeline import DecodeSample
+
+from conftest import CAM_H, CAM_W, arc_poses, write_task
+
+
+def _euler(roll, yaw, pitch):
+    """Rz(yaw) Ry(pitch) Rx(roll) written out by hand (degrees in)."""
+    r, y, p = map(math.radians, (roll, yaw, pitch))
+    rz = np.array([[math.cos(y), -math.sin(y), 0], [math.sin(y), math.cos(y), 0], [0, 0, 1]])
+    ry = np.array([[math.cos(p), 0, math.sin(p)], [0, 1, 0], [-math.sin(p), 0, math.cos(p)]])
+    rx = np.array([[1, 0, 0], [0, math.cos(r), -math.sin(r)], [0, math.sin(r), math.cos(r)]])
+    return rz @ ry @ rx
+
+
+def _expected(poses_deg, j, stride=3, n=30, xy_max=12.0, bins=1200):
+    last = len(poses_deg) - 1
+    x, y, z, roll, yaw, pitch = poses_deg[j]
+    rot = _euler(roll, yaw, pitch)
+    pts = []
+    for k in range(n):
+        f = min(j + stride * (k + 1), last)
+        d = poses_deg[f][:3] - poses_deg[j][:3]
+        pts.append((rot.T @ d)[:2])
+        if f == last:
+            break
+    pts = np.array(pts)
+    toks = [1200]
+    for px, py in pts:
+        toks += [int(((px + xy_max) / (2 * xy_max)) * (bins - 1)), int(((py + xy_max) / (2 * xy_max)) * (bins - 1))]
+    toks.append(1201)
+    toks += [1202] * (63 - len(toks))
+    tgt = (rot.T @ (poses_deg[last][:3] - poses_deg[j][:3]))[:2]
+    return pts, np.array(toks), tgt
+
+
+def test_samples_match_independent_computation(small_dataset):
+    cfg = DataConfig()
+    samples, skips = scan_split(small_dataset, "train", cfg)
+    assert skips == []
+    assert len(samples) == 20 + 15 + 12
+    # ordered by scene, task, frame
+    names = [(s.task_dir.split("/")[-2], s.task_dir.split("/")[-1], s.frame) for s in samples]
+    assert names == sorted(names)
+    poses = arc_poses(20, 1.0, 2.0, 10.0, -60.0)
+    for j in (0, 5, 13, 19):
+        s = samples[j]
+        pts, toks, tgt = _expected(poses, j)
+        assert s.num_points == len(pts)
+        np.testing.assert_allclose(s.points[: len(pts)], pts, atol=1e-5)
+        np.testing.assert_allclose(s.points[len(pts):], np.broadcast_to(pts[-1], (30 - len(pts), 2)), atol=1e-5)
+        np.testing.assert_array_equal(s.tokens, toks)
+        np.testing.assert_allclose(s.target, tgt, atol=1e-5)
+
+
+def test_progress_item(small_dataset):
+    cfg = DataConfig(item_number=3)
+    samples, _ = scan_split(small_dataset, "train", cfg)
+    s = next(s for s in samples if s.task_dir.endswith("task1_left") and s.frame == 2)
+    assert s.tokens.shape == (93,)
+    last = 14
+    frames = [min(2 + 3 * (k + 1), last) for k in range(s.num_points)]
+    prog = [-(last - f) / last for f in frames]  # negative: a _left task
+    expected = [int((p + 1) / 2 * 1199) for p in prog]
+    np.testing.assert_array_equal(s.tokens[3:1 + 3 * s.num_points:3], expected)
+    assert s.tokens[1 + 3 * s.num_points] == 1201
+
+
+def test_image_normalisation_and_intrinsics(small_dataset):
+    cfg = DataConfig(image_size=(32, 64))
+    samples, _ = scan_split(small_dataset, "train", cfg)
+    s = samples[3]
+    out = DecodeSample(cfg).map(s)
+    assert out["images"].shape == (4, 32, 64, 3) and out["images"].dtype == np.float32
+    raw = cv2.cvtColor(cv2.imread(s.image_paths[2]), cv2.COLOR_BGR2RGB)
+    # nearest neighbour: output pixel (r, c) takes source pixel floor(r * h/H), floor(c * w/W)
+    rows = np.floor(np.arange(32) * CAM_H / 32).astype(int)
+    cols = np.floor(np.arange(64) * CAM_W / 64).astype(int)
+    want = (raw[rows][:, cols] / 255.0 - np.array([0.485, 0.456, 0.406])) / np.array([0.229, 0.224, 0.225])
+    np.testing.assert_allclose(out["images"][2], want, atol=1e-5)
+    f = CAM_W / (2 * math.tan(math.radians(127) / 2))
+    k = s.intrinsics[0]
+    np.testing.assert_allclose([k[0, 0], k[1, 1], k[0, 2], k[1, 2]],
+                               [f * 64 / CAM_W, f * 32 / CAM_H, CAM_W / 2 * 64 / CAM_W, CAM_H / 2 * 32 / CAM_H], rtol=1e-6)
+
+
+def _task(root):
+    return root / "train" / "scene0" / "task0_right"
+
+
+@pytest.mark.parametrize("case", ["missing_png", "corrupt_png", "bad_json", "missing_field", "gap",
+                                  "no_camera_config", "out_of_range"])
+def test_bad_input_is_named(small_dataset, case):
+    t = _task(small_dataset)
+    frame = None
+    if case == "missing_png":
+        (t / "rgb_left" / "0004.png").unlink()
+        reason = "missing image rgb_left/0004.png"
+    elif case == "corrupt_png":
+        (t / "rgb_rear" / "0002.png").write_bytes(b"not a png")
+        reason = "rgb_rear/0002.png is not a readable PNG"
+    elif case == "bad_json":
+        (t / "measurements" / "0003.json").write_text('{"x": 1.0, "y":')
+        reason = "measurements/0003.json is not valid JSON"
+    elif case == "missing_field":
+        (t / "measurements" / "0007.json").write_text(json.dumps({"x": 1, "y": 2, "z": 0, "roll": 0, "yaw": 0}))
+        reason = "lacks pose field(s) ['pitch']"
+    elif case == "gap":
+        (t / "measurements" / "0010.json").unlink()
+        reason = "gap in frame numbering, missing measurements/0010.json"
+    elif case == "no_camera_config":
+        (t / "camera_config_right_hand.json").unlink()
+        reason = "missing camera_config_right_hand.json"
+    else:
+        p = json.loads((t / "measurements" / "0019.json").read_text())
+        p["x"] += 30.0
+        (t / "measurements" / "0019.json").write_text(json.dumps(p))
+        reason = "beyond xy_max"
+        frame = 0
+    samples, skips = scan_split(small_dataset, "train", DataConfig())
+    assert skips, case
+    assert any(reason in k.reason and k.task == str(t) for k in skips), [str(k) for k in skips]
+    if frame is None:
+        assert len(samples) == 15 + 12 and len(skips) == 1  # the whole task, nothing else
+    else:
+        assert any(k.frame == frame for k in skips)
+        assert all(not s.task_dir == str(t) or s.frame not in {k.frame for k in skips} for s in samples)
+    with pytest.raises(DatasetError, match=str(t)):
+        scan_split(small_dataset, "train", DataConfig(on_bad_sample="error"))
+
+
+def test_missing_split(tmp_path):
+    with pytest.raises(DatasetError, match="no 'train' split"):
+        scan_split(tmp_path, "train", DataConfig())
+
+
+def _inspect(*args):
+    return subprocess.run([sys.executable, "-m", "jparking.data.inspect", *map(str, args)],
+                          capture_output=True, text=True, timeout=120)
+
+
+def test_inspect_cli(small_dataset):
+    r = _inspect(small_dataset)
+    assert r.returncode == 0, r.stderr
+    assert "47 samples in 3 tasks (train); 0 skipped" in r.stdout
+    r = _inspect(small_dataset, "--sample", 5, "--json")
+    rec = json.loads(r.stdout)
+    pts, toks, tgt = _expected(arc_poses(20, 1.0, 2.0, 10.0, -60.0), 5)
+    assert rec["frame"] == 5 and rec["task"].endswith("task0_right")
+    assert rec["tokens"] == toks.tolist()
+    np.testing.assert_allclose(rec["target"], tgt, atol=1e-5)
+    (_task(small_dataset) / "rgb_front" / "0001.png").unlink()
+    r = _inspect(small_dataset)
+    assert r.returncode == 1 and "missing image rgb_front/0001.png" in r.stdout
