@@ -14,7 +14,7 @@ from jparking.config import DataConfig, load_config
 from jparking.data.reader import DatasetError, scan_split
 from jparking.data.pipeline import DecodeSample
 
-from conftest import CAM_H, CAM_W, arc_poses, write_task
+from _datasets import CAM_H, CAM_W, arc_poses, write_task
 
 
 def _euler(roll, yaw, pitch):

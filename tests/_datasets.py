@@ -7,7 +7,6 @@ from pathlib import Path
 
 import cv2
 import numpy as np
-import pytest
 
 from jparking import geometry
 
@@ -51,8 +50,7 @@ def arc_poses(n: int, x0: float, y0: float, yaw0_deg: float, turn_deg: float, st
     return poses
 
 
-@pytest.fixture
-def small_dataset(tmp_path) -> Path:
+def write_small_dataset(tmp_path: Path) -> Path:
     write_task(tmp_path, "train", "scene0", "task0_right", arc_poses(20, 1.0, 2.0, 10.0, -60.0), seed=1)
     write_task(tmp_path, "train", "scene0", "task1_left", arc_poses(15, -3.0, 0.5, 90.0, 70.0), seed=2)
     write_task(tmp_path, "train", "scene1", "task0_left", arc_poses(12, 5.0, -1.0, -30.0, 55.0), seed=3)

@@ -1,0 +1,135 @@
+"""Checkpoints of a run directory, with orbax.
+
+```
+<workdir>/config.yaml                      the resolved config of the run
+<workdir>/checkpoints/latest/<step>/       the latest state (kept: 1), saved at every epoch end,
+                                           every `save_every_steps` and on SIGTERM/SIGINT
+<workdir>/checkpoints/best/<step>/         the `keep_best` best by validation loss
+    variables/   params + batch_stats      (all a planner needs)
+    train/       opt_state, step, rng      (what resuming needs besides)
+    meta/        JSON: epoch, step, the grain iterator state, validation loss
+```
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import jax
+import orbax.checkpoint as ocp
+
+from jparking.config import Config, ConfigError, load_config
+
+
+def _options(max_to_keep: int, best: bool) -> ocp.CheckpointManagerOptions:
+    kw: dict[str, Any] = dict(max_to_keep=max_to_keep, create=True, enable_async_checkpointing=True)
+    if best:
+        kw.update(best_fn=lambda m: m["val_loss"], best_mode="min", keep_checkpoints_without_metrics=False)
+    return ocp.CheckpointManagerOptions(**kw)
+
+
+class RunCheckpoints:
+    """The latest and best checkpoint managers of one run directory."""
+
+    def __init__(self, workdir: str | Path, keep_best: int = 3):
+        root = Path(workdir).absolute() / "checkpoints"
+        self.latest = ocp.CheckpointManager(root / "latest", options=_options(1, best=False))
+        self.best = ocp.CheckpointManager(root / "best", options=_options(keep_best, best=True))
+
+    @staticmethod
+    def _args(variables, train, meta):
+        return ocp.args.Composite(variables=ocp.args.StandardSave(variables),
+                                  train=ocp.args.StandardSave(train), meta=ocp.args.JsonSave(meta))
+
+    def save_latest(self, step: int, variables, train, meta: dict) -> None:
+        if step in self.latest.all_steps():
+            return
+        self.latest.save(step, args=self._args(variables, train, meta), force=True)
+
+    def save_best(self, step: int, variables, train, meta: dict, val_loss: float) -> None:
+        if step in self.best.all_steps():
+            return
+        self.best.save(step, args=self._args(variables, train, meta), metrics={"val_loss": float(val_loss)},
+                       force=True)
+
+    def restore_latest(self, abstract_variables, abstract_train):
+        step = self.latest.latest_step()
+        if step is None:
+            return None
+        got = self.latest.restore(step, args=ocp.args.Composite(
+            variables=ocp.args.StandardRestore(abstract_variables),
+            train=ocp.args.StandardRestore(abstract_train), meta=ocp.args.JsonRestore()))
+        return got["variables"], got["train"], got["meta"]
+
+    def wait(self) -> None:
+        self.latest.wait_until_finished()
+        self.best.wait_until_finished()
+
+    def close(self) -> None:
+        self.latest.close()
+        self.best.close()
+
+
+def resolve_checkpoint(workdir: str | Path, checkpoint: str = "best") -> Path:
+    """The step directory named by `checkpoint`: "best", "latest" or a path to a step directory."""
+    root = Path(workdir) / "checkpoints"
+    if checkpoint in ("best", "latest"):
+        if not (root / checkpoint).is_dir():
+            raise FileNotFoundError(f"{root / checkpoint}: no checkpoints in workdir {workdir}")
+        options = _options(100, best=checkpoint == "best")
+        mngr = ocp.CheckpointManager((root / checkpoint).absolute(), options=options)
+        step = mngr.best_step() if checkpoint == "best" else mngr.latest_step()
+        mngr.close()
+        if step is None and checkpoint == "best":
+            return resolve_checkpoint(workdir, "latest")  # no validation yet
+        if step is None:
+            raise FileNotFoundError(f"{root / checkpoint}: no finished checkpoint")
+        return (root / checkpoint / str(step)).absolute()
+    path = Path(checkpoint).absolute()
+    if not (path / "variables").is_dir():
+        raise FileNotFoundError(f"--checkpoint {checkpoint}: not a checkpoint step directory "
+                                "(expected a folder holding variables/)")
+    return path
+
+
+def load_for_inference(workdir: str | Path, checkpoint: str = "best", cfg: Config | None = None):
+    """(cfg, variables) of a run: its config.yaml and the params + batch_stats of a checkpoint.
+
+    A missing run, config or checkpoint is a FileNotFoundError; a checkpoint whose tree does not
+    match the config's network is a ValueError naming both.
+    """
+    from jparking.models import init_variables  # the model is only needed here
+
+    workdir = Path(workdir)
+    if cfg is None:
+        cfg_path = workdir / "config.yaml"
+        if not cfg_path.is_file():
+            raise FileNotFoundError(f"{cfg_path}: not a jparking run directory (no config.yaml)")
+        try:
+            cfg = load_config(cfg_path)
+        except ConfigError as e:
+            raise ValueError(str(e)) from None
+    step_dir = resolve_checkpoint(workdir, checkpoint)
+    abstract = jax.eval_shape(lambda: init_variables(cfg, jax.random.PRNGKey(0), batch_size=1))
+    ckptr = ocp.StandardCheckpointer()
+    try:
+        variables = ckptr.restore(step_dir / "variables", abstract)
+    except (ValueError, KeyError, TypeError) as e:
+        raise ValueError(f"checkpoint {step_dir} does not match the network of config "
+                         f"{workdir / 'config.yaml'}: {str(e).splitlines()[0][:400]}") from None
+    finally:
+        ckptr.close()
+    _check_shapes(abstract, variables, step_dir)
+    return cfg, variables
+
+
+def _check_shapes(abstract, restored, where) -> None:
+    a = jax.tree_util.tree_flatten_with_path(abstract)[0]
+    r = jax.tree_util.tree_flatten_with_path(restored)[0]
+    if len(a) != len(r):
+        raise ValueError(f"checkpoint {where}: {len(r)} arrays, the config's network has {len(a)}")
+    for (pa, xa), (_, xr) in zip(a, r):
+        if tuple(xa.shape) != tuple(xr.shape):
+            raise ValueError(f"checkpoint {where}: {jax.tree_util.keystr(pa)} has shape {tuple(xr.shape)}, "
+                             f"the config's network expects {tuple(xa.shape)}")

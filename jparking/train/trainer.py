@@ -1,0 +1,341 @@
+"""The training loop: `train_and_evaluate(cfg, workdir, data_dir)`.
+
+Read top to bottom: mesh, input, model, sharding, step, checkpoint, evaluation, loop.
+One code path serves one device, many devices and many processes: a 1-D `Mesh` over every
+device of every process with the batch sharded along its "data" axis and the parameters
+replicated; under `jit` the BatchNorm statistics are then over the global batch.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import signal
+import time
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+from flax import struct
+from jax.sharding import Mesh, NamedSharding, PartitionSpec as P
+from tqdm import tqdm
+
+from jparking.config import Config, save_config
+from jparking.data.pipeline import eval_batches, make_iterator, make_spec
+from jparking.data.reader import scan_split
+from jparking.eval.metrics import mean_metrics, open_loop_metrics
+from jparking.models import ParkingModel, init_variables, make_plan_fn
+from jparking.train import losses
+from jparking.train.checkpoint import RunCheckpoints
+from jparking.train.optim import make_optimizer
+
+log = logging.getLogger("jparking.train")
+
+
+class NonFiniteLoss(RuntimeError):
+    pass
+
+
+@struct.dataclass
+class TrainState:
+    step: jax.Array
+    params: dict
+    batch_stats: dict
+    opt_state: optax.OptState
+    rng: jax.Array  # base key; step k uses fold_in(rng, k)
+
+    @property
+    def variables(self):
+        return {"params": self.params, "batch_stats": self.batch_stats}
+
+    def train_part(self):
+        return {"opt_state": self.opt_state, "step": self.step, "rng": self.rng}
+
+
+def make_train_step(cfg: Config, model: ParkingModel, tx: optax.GradientTransformation):
+    """train_step(state, batch) -> (state, metrics); pure, to be jitted with donated state."""
+
+    def train_step(state: TrainState, batch: dict):
+        rng = jax.random.fold_in(state.rng, state.step)
+        k_drop, k_noise = jax.random.split(rng)
+
+        def objective(params):
+            out, mutated = model.apply({"params": params, "batch_stats": state.batch_stats}, batch,
+                                       train=True, rngs={"dropout": k_drop, "noise": k_noise},
+                                       mutable=["batch_stats"])
+            return losses.loss_fn(cfg, out, batch), mutated.get("batch_stats", state.batch_stats)
+
+        (loss, batch_stats), grads = jax.value_and_grad(objective, has_aux=True)(state.params)
+        updates, opt_state = tx.update(grads, state.opt_state, state.params)
+        params = optax.apply_updates(state.params, updates)
+        metrics = {"loss": loss, "grad_norm": optax.global_norm(grads)}
+        return state.replace(step=state.step + 1, params=params, batch_stats=batch_stats,
+                             opt_state=opt_state), metrics
+
+    return train_step
+
+
+def make_eval_step(cfg: Config, model: ParkingModel):
+    def eval_step(variables, batch):
+        out = model.apply(variables, batch, train=False)
+        total, weight = losses.per_sample_loss(cfg, out, batch)
+        pred, gt, valid = losses.teacher_forced_points(cfg, out, batch)
+        return {"loss_sum": total, "weight": weight, "pred": pred, "gt": gt, "valid": valid}
+
+    return eval_step
+
+
+def _data_dir(cfg: Config, workdir: Path, data_dir: str | None) -> Path:
+    if data_dir:
+        return Path(data_dir)
+    if cfg.data.data_dir:
+        return Path(cfg.data.data_dir)
+    return workdir / "data"
+
+
+def ensure_dataset(cfg: Config, data_dir: Path) -> None:
+    """Generate the synthetic dataset when the config asks for it and the folder holds none."""
+    have = (data_dir / "train").is_dir() and any((data_dir / "train").iterdir())
+    if have:
+        return
+    if cfg.data.source != "synthetic":
+        raise FileNotFoundError(f"{data_dir}: no dataset (expected {data_dir}/train/<scene>/<task>); "
+                                "pass --data DIR or set data.source: synthetic")
+    from jparking.sim.generate import generate_dataset
+
+    if jax.process_index() == 0:
+        log.info("generating the synthetic dataset in %s", data_dir)
+        generate_dataset(data_dir, cfg.sim.train_tasks, cfg.sim.val_tasks, cfg.sim.seed, scenes=cfg.sim.scenes,
+                         workers=cfg.sim.workers, sim_cfg=cfg.sim, progress=True)
+    if jax.process_count() > 1:
+        from jax.experimental import multihost_utils
+        multihost_utils.sync_global_devices("dataset generated")
+
+
+class _StopFlag:
+    """SIGTERM/SIGINT set a flag; the loop saves and exits at the next step boundary."""
+
+    def __init__(self):
+        self.raised = None
+        self._old = {}
+
+    def __enter__(self):
+        for sig in (signal.SIGTERM, signal.SIGINT):
+            self._old[sig] = signal.signal(sig, self._handle)
+        return self
+
+    def _handle(self, signum, frame):
+        self.raised = signal.Signals(signum).name
+
+    def __exit__(self, *exc):
+        for sig, old in self._old.items():
+            signal.signal(sig, old)
+
+
+class MetricWriter:
+    """JSON lines + TensorBoard event files, from process 0 only."""
+
+    def __init__(self, workdir: Path, enabled: bool):
+        self.enabled = enabled
+        if not enabled:
+            return
+        from tensorboardX import SummaryWriter
+
+        self.jsonl = open(workdir / "metrics.jsonl", "a")
+        self.tb = SummaryWriter(str(workdir / "tb"))
+
+    def write(self, step: int, kind: str, values: dict) -> None:
+        if not self.enabled:
+            return
+        rec = {"step": step, "kind": kind, "time": time.time(), **{k: float(v) for k, v in values.items()}}
+        self.jsonl.write(json.dumps(rec) + "\n")
+        self.jsonl.flush()
+        for k, v in values.items():
+            self.tb.add_scalar(f"{kind}/{k}", float(v), step)
+
+    def close(self) -> None:
+        if self.enabled:
+            self.jsonl.close()
+            self.tb.close()
+
+
+def train_and_evaluate(cfg: Config, workdir: str | Path, data_dir: str | None = None,
+                       *, max_steps: int | None = None) -> dict:
+    """Train `cfg` in `workdir`, resuming from its latest checkpoint; returns the last metrics.
+
+    `max_steps` stops early after that many global steps in total (tests, smoke runs).
+    """
+    workdir = Path(workdir)
+    workdir.mkdir(parents=True, exist_ok=True)
+    main = jax.process_index() == 0
+    if main:
+        save_config(cfg, workdir / "config.yaml")
+
+    # ------------------------------------------------------------------ mesh
+    devices = np.array(jax.devices())
+    mesh = Mesh(devices, ("data",))
+    n_dev = devices.size
+    if cfg.train.batch_size % n_dev:
+        raise ValueError(f"train.batch_size = {cfg.train.batch_size}: expected a multiple of the "
+                         f"{n_dev} devices")
+    replicated = NamedSharding(mesh, P())
+    data_sharding = NamedSharding(mesh, P("data"))
+
+    # ------------------------------------------------------------------ input
+    ddir = _data_dir(cfg, workdir, data_dir)
+    ensure_dataset(cfg, ddir)
+    train_samples, train_skips = scan_split(ddir, "train", cfg.data)
+    val_samples, val_skips = scan_split(ddir, "val", cfg.data) if (ddir / "val").is_dir() else ([], [])
+    if main:
+        log.info("data %s: %d train samples (%d skipped), %d val samples (%d skipped)", ddir,
+                 len(train_samples), len(train_skips), len(val_samples), len(val_skips))
+    spec = make_spec(len(train_samples), cfg.train.batch_size, cfg.train.epochs,
+                     jax.process_index(), jax.process_count())
+
+    # ------------------------------------------------------------------ model + optimiser
+    model = ParkingModel(cfg)
+    tx = make_optimizer(cfg.train, spec.steps_per_epoch)
+    rng = jax.random.PRNGKey(cfg.train.seed)
+    init_rng, loop_rng = jax.random.split(rng)
+
+    def init_state():
+        variables = init_variables(cfg, init_rng, batch_size=1)
+        params = variables["params"]
+        return TrainState(step=jnp.zeros((), jnp.int32), params=params,
+                          batch_stats=variables.get("batch_stats", {}), opt_state=tx.init(params), rng=loop_rng)
+
+    # ------------------------------------------------------------------ sharding
+    state = jax.jit(init_state, out_shardings=replicated)()
+
+    def to_global(batch: dict) -> dict:
+        return {k: jax.make_array_from_process_local_data(data_sharding, v) for k, v in batch.items()}
+
+    def local_rows(batch: dict) -> dict:
+        """This process's rows of a global batch that every process holds whole."""
+        b = cfg.train.batch_size // jax.process_count()
+        lo = jax.process_index() * b
+        return {k: v[lo:lo + b] for k, v in batch.items()}
+
+    # ------------------------------------------------------------------ step
+    train_step = jax.jit(make_train_step(cfg, model, tx), donate_argnums=0,
+                         in_shardings=(replicated, data_sharding), out_shardings=(replicated, replicated))
+    eval_step = jax.jit(make_eval_step(cfg, model), in_shardings=(replicated, data_sharding),
+                        out_shardings=replicated)
+    plan = make_plan_fn(cfg)
+
+    # ------------------------------------------------------------------ checkpoint
+    ckpts = RunCheckpoints(workdir, cfg.train.keep_best)
+    data_state = None
+    abstract = jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=replicated), state)
+    restored = ckpts.restore_latest(abstract.variables, abstract.train_part())
+    if restored is not None:
+        variables, train_part, meta = restored
+        state = TrainState(step=train_part["step"], params=variables["params"],
+                           batch_stats=variables["batch_stats"], opt_state=train_part["opt_state"],
+                           rng=train_part["rng"])
+        data_state = meta["data_state"]
+        if main:
+            log.info("resumed from %s at step %d (epoch %d)", workdir / "checkpoints/latest",
+                     meta["step"], meta["epoch"])
+
+    it = make_iterator(train_samples, cfg.data, spec, seed=cfg.train.seed)
+    if data_state is not None:
+        it.set_state(data_state)
+
+    def save(step: int, val_loss: float | None = None, epoch: int | None = None):
+        meta = {"step": step, "epoch": step // spec.steps_per_epoch if epoch is None else epoch,
+                "data_state": it.get_state(), "val_loss": val_loss}
+        if val_loss is None:
+            ckpts.save_latest(step, state.variables, state.train_part(), meta)
+        else:
+            ckpts.save_best(step, state.variables, state.train_part(), meta, val_loss)
+
+    # ------------------------------------------------------------------ evaluation
+    def evaluate(variables) -> dict:
+        if not val_samples:
+            return {}
+        sums = {"loss_sum": 0.0, "weight": 0.0}
+        per = {"l2": [], "hausdorff": [], "fourier": []}
+        for batch in eval_batches(val_samples, cfg.data, cfg.train.batch_size):
+            mask = batch.pop("mask")
+            got = jax.device_get(eval_step(variables, to_global(local_rows(batch))))
+            sums["loss_sum"] += float(np.sum(got["loss_sum"][mask]))
+            sums["weight"] += float(np.sum(got["weight"][mask]))
+            m = open_loop_metrics(got["pred"][mask], got["valid"][mask], got["gt"][mask], batch["num_points"][mask])
+            for k in per:
+                per[k].append(m[k])
+        out = {"loss": sums["loss_sum"] / max(sums["weight"], 1.0)}
+        out.update({f"tf_{k}": v for k, v in mean_metrics({k: np.concatenate(v) for k, v in per.items()}).items()})
+        n = len(val_samples) if cfg.train.val_greedy_samples == 0 else min(cfg.train.val_greedy_samples, len(val_samples))
+        per = {"l2": [], "hausdorff": [], "fourier": []}
+        for batch in eval_batches(val_samples[:n], cfg.data, cfg.train.batch_size):
+            mask = batch["mask"]
+            res = jax.device_get(plan(variables, *(jax.device_put(batch[k]) for k in
+                                                   ("images", "intrinsics", "extrinsics", "target"))))
+            m = open_loop_metrics(np.asarray(res.raw_points)[mask], np.asarray(res.num_valid)[mask],
+                                  batch["points"][mask], batch["num_points"][mask])
+            for k in per:
+                per[k].append(m[k])
+        out.update({f"greedy_{k}": v for k, v in mean_metrics({k: np.concatenate(v) for k, v in per.items()}).items()})
+        return out
+
+    # ------------------------------------------------------------------ loop
+    writer = MetricWriter(workdir, main)
+    total = spec.total_steps if max_steps is None else min(spec.total_steps, max_steps)
+    step = int(jax.device_get(state.step))
+    last: dict = {}
+    t0, seen = time.time(), 0
+    bar = tqdm(total=total, initial=step, disable=not main, dynamic_ncols=True, desc="train")
+    try:
+        with _StopFlag() as stop:
+            while step < total:
+                batch = next(it)
+                state, metrics = train_step(state, to_global(batch))
+                # Waiting for every step keeps fake-CPU-device collectives from deadlocking
+                # (PERF_NOTES) and lets a non-finite loss stop the run at its step.
+                loss = float(jax.block_until_ready(metrics["loss"]))
+                if not math.isfinite(loss):
+                    raise NonFiniteLoss(f"non-finite loss {loss} at step {step}; the last good checkpoint "
+                                        f"in {workdir / 'checkpoints/latest'} is kept")
+                step += 1
+                seen += cfg.train.batch_size
+                epoch_end = step % spec.steps_per_epoch == 0
+                if step % cfg.train.log_every_steps == 0 or epoch_end:
+                    rate = seen / max(time.time() - t0, 1e-9)
+                    last = {"loss": loss, "grad_norm": float(metrics["grad_norm"]), "samples_per_s": rate,
+                            "epoch": step / spec.steps_per_epoch}
+                    writer.write(step, "train", last)
+                    bar.set_postfix(epoch=f"{step / spec.steps_per_epoch:.2f}", loss=f"{loss:.4f}",
+                                    sps=f"{rate:.1f}")
+                bar.update(1)
+                if epoch_end:
+                    epoch = step // spec.steps_per_epoch
+                    if epoch % cfg.train.val_every_epochs == 0 or step == spec.total_steps:
+                        val = evaluate(state.variables)
+                        if val:
+                            writer.write(step, "val", val)
+                            last.update({f"val_{k}": v for k, v in val.items()})
+                            if main:
+                                tqdm.write(f"epoch {epoch}: " + ", ".join(f"{k} {v:.4f}" for k, v in val.items()))
+                            save(step, val_loss=val["loss"])
+                    save(step)
+                elif cfg.train.save_every_steps and step % cfg.train.save_every_steps == 0:
+                    save(step)
+                if stop.raised:
+                    save(step)
+                    if main:
+                        tqdm.write(f"{stop.raised}: saved step {step} to {workdir / 'checkpoints/latest'}; exiting")
+                    break
+            if step >= total:
+                save(step)
+    finally:
+        bar.close()
+        ckpts.wait()
+        ckpts.close()
+        writer.close()
+        it.close()
+    last["step"] = step
+    return last

@@ -1,0 +1,17 @@
+"""Shared fixtures: datasets in the reference layout written by the tests themselves."""
+
+import os
+import sys
+from pathlib import Path
+
+import pytest
+
+sys.path.insert(0, str(Path(__file__).parent))
+os.chdir(Path(__file__).parent.parent)  # configs/ paths are relative to the repository root
+
+from _datasets import write_small_dataset  # noqa: E402
+
+
+@pytest.fixture
+def small_dataset(tmp_path) -> Path:
+    return write_small_dataset(tmp_path)

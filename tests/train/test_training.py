@@ -1,0 +1,137 @@
+"""Training: loss falls, exact resume after SIGKILL, 1 vs 4 devices, clear errors.
+
+Real orbax files, real grain iterators, real subprocesses.
+"""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import jax
+import numpy as np
+import pytest
+
+from jparking.config import load_config
+from jparking.train.checkpoint import load_for_inference
+from jparking.train.optim import make_schedule
+
+REPO = Path(__file__).resolve().parents[2]
+TINY = str(REPO / "configs" / "tiny.yaml")
+FAST = ["data.num_workers=0", "train.val_greedy_samples=4", "train.log_every_steps=1"]
+
+
+def _train(workdir, data, *sets, env=None, max_steps=None, timeout=600, check=True):
+    cmd = [sys.executable, str(REPO / "train.py"), "--config", TINY, "--workdir", str(workdir), "--data", str(data)]
+    for s in (*FAST, *sets):
+        cmd += ["--set", s]
+    if max_steps:
+        cmd += ["--max-steps", str(max_steps)]
+    r = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, env=env, cwd=REPO)
+    if check:
+        assert r.returncode == 0, r.stderr[-3000:]
+    return r
+
+
+def _records(workdir, kind="train"):
+    lines = (Path(workdir) / "metrics.jsonl").read_text().splitlines()
+    return [r for r in map(json.loads, lines) if r["kind"] == kind]
+
+
+def test_cosine_schedule_is_stepped_per_epoch():
+    cfg = load_config(TINY, ["train.epochs=4", "train.learning_rate=1.0"]).train
+    sched = make_schedule(cfg, steps_per_epoch=10)
+    lrs = [float(sched(s)) for s in (0, 9, 10, 19, 20, 30)]
+    assert lrs[0] == lrs[1] == 1.0
+    np.testing.assert_allclose(lrs[2:], [0.5 * (1 + np.cos(np.pi * e / 4)) for e in (1, 1, 2, 3)], rtol=1e-6)
+
+
+def test_loss_falls_and_checkpoints(tmp_path, small_dataset):
+    wd = tmp_path / "run"
+    _train(wd, small_dataset, "train.epochs=4", "train.val_every_epochs=2", "train.learning_rate=3e-3")
+    recs = _records(wd)
+    first = np.mean([r["loss"] for r in recs[:3]])
+    final = np.mean([r["loss"] for r in recs[-3:]])
+    assert final < 0.8 * first, (first, final)
+    val = _records(wd, "val")
+    assert len(val) == 2 and {"loss", "tf_l2", "greedy_l2", "tf_hausdorff", "greedy_fourier"} <= set(val[0])
+    assert (wd / "config.yaml").is_file() and list((wd / "tb").iterdir())
+    assert load_config(wd / "config.yaml").train.epochs == 4
+    cfg, variables = load_for_inference(wd, "best")
+    assert "params" in variables and "batch_stats" in variables
+    # a second start resumes at the end: nothing more to do
+    r = _train(wd, small_dataset, "train.epochs=4", "train.val_every_epochs=2", "train.learning_rate=3e-3")
+    assert "resumed from" in r.stderr
+
+
+def _final_params(workdir):
+    _, variables = load_for_inference(workdir, "latest")
+    return jax.tree.leaves(variables)
+
+
+@pytest.mark.slow
+def test_sigkill_resume_is_exact(tmp_path, small_dataset):
+    sets = ("train.epochs=2", "train.save_every_steps=3", "train.val_every_epochs=2")
+    ref = tmp_path / "ref"
+    _train(ref, small_dataset, *sets)
+    # The same run, killed with SIGKILL after its first checkpoints, then restarted.
+    wd = tmp_path / "killed"
+    cmd = [sys.executable, str(REPO / "train.py"), "--config", TINY, "--workdir", str(wd), "--data", str(small_dataset)]
+    for s in (*FAST, *sets):
+        cmd += ["--set", s]
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, cwd=REPO)
+    deadline = time.time() + 300
+    latest = wd / "checkpoints" / "latest"
+    try:
+        while time.time() < deadline:
+            done = [p for p in latest.glob("*") if p.name.isdigit()] if latest.is_dir() else []
+            if any(int(p.name) >= 6 for p in done):
+                break
+            if proc.poll() is not None:
+                pytest.fail("training finished before it could be killed")
+            time.sleep(0.2)
+        proc.send_signal(signal.SIGKILL)
+    finally:
+        proc.kill()
+        proc.wait(timeout=30)
+    steps = _records(wd)[-1]["step"]
+    total = 2 * (47 // 4)
+    assert steps < total, "the kill came too late to test a resume"
+    r = _train(wd, small_dataset, *sets)
+    assert "resumed from" in r.stderr
+    for a, b in zip(_final_params(ref), _final_params(wd)):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+
+
+@pytest.mark.slow
+def test_four_devices_match_one(tmp_path, small_dataset):
+    losses = {}
+    for n in (1, 4):
+        env = dict(os.environ, XLA_FLAGS=f"--xla_force_host_platform_device_count={n}")
+        wd = tmp_path / f"dev{n}"
+        _train(wd, small_dataset, "train.epochs=1", env=env, max_steps=1)
+        losses[n] = _records(wd)[0]["loss"]
+    assert abs(losses[1] - losses[4]) <= 1e-5, losses
+
+
+def test_bad_flags_and_configs(tmp_path, small_dataset):
+    r = _train(tmp_path / "a", small_dataset, "train.batch_size=0", check=False)
+    assert r.returncode == 2 and "train.batch_size = 0: expected a positive value" in r.stderr
+    r = _train(tmp_path / "b", small_dataset, "train.bogus=1", check=False)
+    assert r.returncode == 2 and "unknown key(s) ['bogus']" in r.stderr
+    r = _train(tmp_path / "c", tmp_path / "nowhere", "data.source=directory", check=False)
+    assert r.returncode == 1 and "no dataset" in r.stderr
+    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=3")
+    r = _train(tmp_path / "d", small_dataset, env=env, check=False)
+    assert r.returncode == 1 and "expected a multiple of the 3 devices" in r.stderr
+    r = subprocess.run([sys.executable, str(REPO / "train.py"), "--config", TINY, "--workdir", str(tmp_path / "e"),
+                        "--coordinator", "127.0.0.1:1234"], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and "go together" in r.stderr
+
+
+def test_non_finite_loss_stops_with_step(tmp_path, small_dataset):
+    r = _train(tmp_path / "nan", small_dataset, "train.learning_rate=1.0e+30", "train.epochs=3", check=False)
+    assert r.returncode == 1 and "non-finite loss" in r.stderr and "at step" in r.stderr
