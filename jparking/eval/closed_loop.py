@@ -1,0 +1,246 @@
+"""Closed-loop episodes (SPEC §8): a planner re-plans at 1 Hz, the controller drives the car.
+
+An episode: a held-out scene and start from its seed (`make_episodes`), the car at rest on the
+start pose, and then every `SimConfig.dt`:
+
+    at t = k / trajectory_pub_frequency: observe (render if the planner looks), plan, and hand
+        the plan with the car's odometry of that moment to the controller;
+    controller step -> car step;
+    collision of the footprint with any obstacle or wall            -> "collision" (ends)
+    stopped (|v| < STOPPED_SPEED) for hold_s                         -> classify_stop (ends)
+    t >= timeout_s                                                   -> "timeout" (ends)
+
+Outcome classes and the slot-frame errors are defined in jparking.eval.metrics and
+docs/metrics.md. Episodes of one batch run in lockstep so that the model plans all of them in
+one call; `run_episodes` is what each worker process runs.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Callable, Sequence
+
+import numpy as np
+
+from jparking.config import Config
+from jparking.eval.metrics import EpisodeOutcome, classify_stop
+from jparking.eval.planners import Observation, Plan, Planner
+from jparking.geometry import load_camera_config, se2_to_ego, wrap_angle
+from jparking.sim.car import Car
+from jparking.sim.controller import STOPPED_SPEED, Controller
+
+# Driven poses are kept at this rate (Hz) for plots.
+TRACE_HZ = 10.0
+# Frames for the animation are rendered at this rate (Hz) and shrunk by this factor.
+FRAME_HZ = 2.0
+FRAME_SCALE = 0.5
+
+
+@dataclass(frozen=True)
+class EpisodeSpec:
+    """One episode: scene type and seed of its held-out world, seed of its start, which side of
+    the slot the start is on (+1 / −1, or 0 to let the sampler choose) and an explicit start
+    pose (x, y, yaw) that overrides the sampled one (tests)."""
+
+    index: int
+    scene_type: str
+    scene_seed: int
+    start_seed: int
+    side: int = 0
+    start: tuple[float, float, float] | None = None
+
+
+@dataclass
+class EpisodeResult:
+    """An episode's outcome and what happened: the scene (Scene.to_dict()), start pose, driven
+    rear-axle poses (T, 3) at TRACE_HZ, every plan as (time, world poses (M, 2)), and the frames
+    recorded for the animation as (time, pose (3,), images (4, h, w, 3) uint8)."""
+
+    spec: EpisodeSpec
+    outcome: EpisodeOutcome
+    scene: dict
+    start: np.ndarray
+    driven: np.ndarray
+    plans: list[tuple[float, np.ndarray]] = field(default_factory=list)
+    frames: list[tuple[float, np.ndarray, np.ndarray]] = field(default_factory=list)
+
+
+def make_episodes(cfg: Config, episodes: int | None = None, scenes: Sequence[str] | None = None,
+                  seed: int | None = None) -> list[EpisodeSpec]:
+    """Held-out episodes: scene types cycle through `scenes`, episode i's world has seed
+    `seed + i` (EvalConfig.seed by default, far from the training worlds' seeds) and its start
+    alternates between the two sides of the slot."""
+    episodes = cfg.eval.episodes if episodes is None else episodes
+    scenes = tuple(cfg.sim.scenes if scenes is None else scenes)
+    seed = cfg.eval.seed if seed is None else seed
+    bad = [s for s in scenes if s not in ("A", "B", "C")]
+    if bad or not scenes:
+        raise ValueError(f"scenes = {list(scenes)}: expected a non-empty subset of A, B, C")
+    train_lo = cfg.sim.seed
+    train_hi = cfg.sim.seed + 10 * (cfg.sim.train_tasks + cfg.sim.val_tasks)
+    if seed < train_hi and seed + episodes > train_lo:
+        raise ValueError(f"evaluation seeds {seed}..{seed + episodes - 1} overlap the seeds of the "
+                         f"generated dataset (sim.seed = {cfg.sim.seed}); pick --seed >= {train_hi}")
+    return [EpisodeSpec(index=i, scene_type=scenes[i % len(scenes)], scene_seed=seed + i,
+                        start_seed=seed + i, side=1 if (i // len(scenes)) % 2 == 0 else -1)
+            for i in range(episodes)]
+
+
+def slot_errors(scene, pose_xyyaw: np.ndarray, cfg: Config) -> tuple[float, float, float]:
+    """(lateral m, longitudinal m, yaw deg) of the car's footprint centre in the target slot's
+    frame (x along the parked heading, origin at the slot centre)."""
+    slot = scene.target
+    x, y, yaw = pose_xyyaw
+    offset = cfg.sim.length / 2 - cfg.sim.rear_overhang  # rear axle -> footprint centre
+    lon, lat = slot.to_slot_frame(np.array([x + offset * math.cos(yaw), y + offset * math.sin(yaw)]))
+    return float(lat), float(lon), float(math.degrees(wrap_angle(yaw - slot.yaw)))
+
+
+class _Episode:
+    """Mutable state of one running episode."""
+
+    def __init__(self, spec: EpisodeSpec, cfg: Config, record_frames: bool, needs_images: bool):
+        from jparking.sim.scene import generate_scene
+
+        self.spec, self.cfg = spec, cfg
+        self.scene = generate_scene(spec.scene_seed, spec.scene_type, cfg.sim)
+        if spec.start is not None:
+            start = np.asarray(spec.start, np.float64)
+        else:
+            start = np.asarray(_sample_start(self.scene, spec, cfg), np.float64)
+        self.start = start
+        self.car = Car(cfg.sim, start)
+        self.ctl = Controller(cfg.eval, cfg.sim)
+        self.renderer = None
+        if needs_images or record_frames:
+            from jparking.sim.renderer import Renderer
+            self.renderer = Renderer(self.scene, load_camera_config(cfg.sim.camera_config),
+                                     render_size=cfg.sim.render_size)
+        self.record_frames = record_frames
+        self.target_xy = np.asarray(self.scene.target_pose(), np.float64)[:2]
+        self.stopped_for = 0.0
+        self.stop_time = 0.0
+        self.outcome: EpisodeOutcome | None = None
+        self.driven = [start.copy()]
+        self.plans: list[tuple[float, np.ndarray]] = []
+        self.frames: list[tuple[float, np.ndarray, np.ndarray]] = []
+
+    def observe(self, needs_images: bool) -> Observation:
+        pose = self.car.pose
+        images = self.renderer.render(pose) if needs_images else None
+        return Observation(time_s=self.car.time, target_ego=se2_to_ego(pose, self.target_xy),
+                           images=images, scene=self.scene, pose=pose)
+
+    def accept(self, plan: Plan | None) -> None:
+        if plan is None:
+            return
+        self.ctl.set_plan(plan.xy, plan.yaw, self.car.odometry)
+        x, y, yaw = self.car.pose
+        c, s = math.cos(yaw), math.sin(yaw)
+        world = np.asarray(plan.xy) @ np.array([[c, s], [-s, c]]) + (x, y)
+        self.plans.append((self.car.time, world))
+
+    def frame(self, images: np.ndarray | None) -> None:
+        import cv2
+
+        if images is None:
+            images = self.renderer.render(self.car.pose)
+        h, w = images.shape[1:3]
+        size = (max(int(w * FRAME_SCALE), 1), max(int(h * FRAME_SCALE), 1))
+        small = np.stack([cv2.resize(im, size, interpolation=cv2.INTER_AREA) for im in images])
+        self.frames.append((self.car.time, self.car.pose, small))
+
+    def step(self) -> None:
+        from jparking.sim.vehicle import collides
+
+        cfg, car = self.cfg, self.car
+        car.step(self.ctl.step(car.odometry, car.v, car.steer, cfg.sim.dt))
+        steps = int(round(car.time / cfg.sim.dt))
+        if steps % max(int(round(1.0 / (TRACE_HZ * cfg.sim.dt))), 1) == 0:
+            self.driven.append(car.pose)
+        x, y, yaw = car.pose
+        if collides(self.scene, x, y, yaw, cfg.sim):
+            self._end("collision", car.time)
+            return
+        if abs(car.v) < STOPPED_SPEED:
+            if self.stopped_for == 0.0:
+                self.stop_time = car.time
+            self.stopped_for += cfg.sim.dt
+            if self.stopped_for >= cfg.eval.hold_s - 1e-9:
+                lat, lon, yaw_deg = slot_errors(self.scene, car.pose, cfg)
+                e = cfg.eval
+                cls = classify_stop(lat, lon, yaw_deg, self.scene.target.width, self.scene.target.depth,
+                                    e.max_lateral_error, e.max_longitudinal_error, e.max_yaw_error_deg)
+                self._end(cls, self.stop_time)
+                return
+        else:
+            self.stopped_for = 0.0
+        if car.time >= cfg.eval.timeout_s - 1e-9:
+            self._end("timeout", car.time)
+
+    def _end(self, outcome: str, time_s: float) -> None:
+        lat, lon, yaw_deg = slot_errors(self.scene, self.car.pose, self.cfg)
+        self.outcome = EpisodeOutcome(scene=self.spec.scene_type, outcome=outcome, time_s=float(time_s),
+                                      lateral_m=lat, longitudinal_m=lon, yaw_deg=yaw_deg)
+        self.driven.append(self.car.pose)
+
+    def result(self) -> EpisodeResult:
+        return EpisodeResult(spec=self.spec, outcome=self.outcome, scene=self.scene.to_dict(), start=self.start,
+                             driven=np.array(self.driven), plans=self.plans, frames=self.frames)
+
+
+def _sample_start(scene, spec: EpisodeSpec, cfg: Config):
+    """sample_start with the episode's side when the simulator's sampler takes one."""
+    from jparking.sim.expert import sample_start
+
+    rng = np.random.default_rng(spec.start_seed)
+    if spec.side:
+        try:
+            return sample_start(scene, rng, cfg.sim, side=spec.side)
+        except TypeError:
+            pass
+    return sample_start(scene, rng, cfg.sim)
+
+
+def run_episodes(specs: Sequence[EpisodeSpec], planner: Planner, cfg: Config,
+                 record_frames: Callable[[EpisodeSpec], bool] = lambda s: False,
+                 on_done: Callable[[EpisodeResult], None] | None = None) -> list[EpisodeResult]:
+    """Run episodes in lockstep (one planner call per re-plan for all that are running) and
+    return their results in the order of `specs`."""
+    eps = [_Episode(s, cfg, record_frames(s), planner.needs_images) for s in specs]
+    dt = cfg.sim.dt
+    replan_every = max(int(round(1.0 / (cfg.eval.trajectory_pub_frequency * dt))), 1)
+    frame_every = max(int(round(1.0 / (FRAME_HZ * dt))), 1)
+    results: list[EpisodeResult | None] = [None] * len(eps)
+    step = 0
+    while True:
+        running = [i for i, e in enumerate(eps) if e.outcome is None]
+        if not running:
+            break
+        images = {}
+        if step % replan_every == 0:
+            obs = [eps[i].observe(planner.needs_images) for i in running]
+            for i, o, plan in zip(running, obs, planner.plan(obs)):
+                eps[i].accept(plan)
+                images[i] = o.images
+        if step % frame_every == 0:
+            for i in running:
+                if eps[i].record_frames:
+                    eps[i].frame(images.get(i))
+        for i in running:
+            eps[i].step()
+            if eps[i].outcome is not None:
+                if eps[i].record_frames:
+                    eps[i].frame(None)
+                results[i] = eps[i].result()
+                if on_done is not None:
+                    on_done(results[i])
+                eps[i] = _Finished(eps[i].outcome)  # free the renderer and the trace
+        step += 1
+    return results
+
+
+class _Finished:
+    def __init__(self, outcome):
+        self.outcome = outcome

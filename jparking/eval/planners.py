@@ -1,0 +1,191 @@
+"""Planners for closed-loop episodes, behind one interface.
+
+A planner gets a batch of `Observation`s (one per episode that re-plans now) and returns, per
+observation, a `Plan` in the ego frame of that moment, or None to keep driving the previous
+plan. The controller then tracks it with odometry until the next re-plan (SPEC §7).
+
+- `ModelPlanner`: the jparking network, from freshly rendered images and the target point
+  (all episodes of a batch in one jitted call, padded to a fixed batch so it compiles once).
+- `ExpertPlanner`: the oracle upper bound; it sees the scene and re-plans with the simulator's
+  expert (`plan_reverse_in`) from the car's current world pose.
+- `StraightLinePlanner`: plans one straight reverse line at the start and keeps it (a planner
+  that cannot park, for tests).
+
+Only the expert may read `Observation.scene` / `Observation.pose`; the model sees what a real car
+would: images, camera matrices and the target in its own frame.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any, Protocol, Sequence
+
+import numpy as np
+
+from jparking.config import Config, SimConfig
+from jparking.geometry import camera_matrices, load_camera_config, wrap_angle
+
+
+@dataclass(frozen=True)
+class Observation:
+    """What one episode shows its planner at a re-plan.
+
+    time_s: seconds since the episode started. target_ego: (2,) the target slot's parked
+    rear-axle (x, y) in the current ego frame (metres). images: (4, h, w, 3) uint8 renders of
+    front, left, right, rear, or None for planners that do not look. scene / pose: the world and
+    the car's world rear-axle pose (x, y, yaw) — for the oracle only.
+    """
+
+    time_s: float
+    target_ego: np.ndarray
+    images: np.ndarray | None
+    scene: Any
+    pose: np.ndarray
+
+
+@dataclass(frozen=True)
+class Plan:
+    """A path in the ego frame of its plan time: xy (M, 2) metres, yaw (M,) the car's heading
+    at each point (rad; None: reverse throughout). raw_xy: the model's de-tokenized points
+    before smoothing (K, 2), for plots."""
+
+    xy: np.ndarray
+    yaw: np.ndarray | None = None
+    raw_xy: np.ndarray | None = None
+
+
+class Planner(Protocol):
+    name: str
+    needs_images: bool
+
+    def plan(self, observations: Sequence[Observation]) -> list[Plan | None]:
+        ...
+
+
+def world_path_to_ego(pose_xyyaw: np.ndarray, path_xyyaw: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """World poses (M, 3) -> (xy (M, 2), yaw (M,)) in the frame of an ego at `pose_xyyaw`."""
+    x0, y0, a0 = pose_xyyaw
+    c, s = math.cos(a0), math.sin(a0)
+    d = path_xyyaw[:, :2] - (x0, y0)
+    xy = np.stack([c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1]], axis=1)
+    return xy, wrap_angle(path_xyyaw[:, 2] - a0)
+
+
+class ExpertPlanner:
+    """Oracle: the simulator's reverse-in planner from the car's current world pose, re-run at
+    every re-plan. When it finds no path from where the car is, the previous plan is kept."""
+
+    name = "expert"
+    needs_images = False
+
+    def __init__(self, sim_cfg: SimConfig, seed: int = 0):
+        self.sim_cfg = sim_cfg
+        self.rng = np.random.default_rng(seed)
+
+    def plan(self, observations: Sequence[Observation]) -> list[Plan | None]:
+        from jparking.sim.expert import plan_reverse_in
+
+        plans: list[Plan | None] = []
+        for obs in observations:
+            path = plan_reverse_in(obs.scene, np.asarray(obs.pose, np.float64), self.sim_cfg, rng=None)
+            if path is None or len(path) < 2:
+                plans.append(None)
+                continue
+            xy, yaw = world_path_to_ego(obs.pose, np.asarray(path, np.float64))
+            plans.append(Plan(xy, yaw))
+        return plans
+
+
+class StraightLinePlanner:
+    """Plans `length` metres of straight reversing at the episode's start, then keeps that plan:
+    it never turns into a slot (the test of a planner that cannot park)."""
+
+    name = "straight"
+    needs_images = False
+
+    def __init__(self, length: float = 4.0, step: float = 0.1):
+        self.length, self.step = length, step
+
+    def plan(self, observations: Sequence[Observation]) -> list[Plan | None]:
+        n = int(round(self.length / self.step)) + 1
+        line = np.stack([-np.linspace(0.0, self.length, n), np.zeros(n)], axis=1)
+        return [Plan(line, np.zeros(n)) if obs.time_s == 0.0 else None for obs in observations]
+
+
+class ModelPlanner:
+    """The jparking network: `make_plan_fn(cfg)` jitted, on the rendered surround view and the
+    target in the ego frame. Batches are padded to `batch_size` rows (repeating the last) so
+    the function compiles once; the plan is the Bézier-smoothed points with the ego origin
+    prepended (the model predicts future points only), driven in reverse throughout (the model
+    is trained on reversing segments only, so its headings are not needed to find cusps)."""
+
+    name = "model"
+    needs_images = True
+
+    def __init__(self, cfg: Config, variables, batch_size: int = 1):
+        import jax
+
+        from jparking.models import make_plan_fn
+
+        self.cfg = cfg
+        self.batch_size = max(int(batch_size), 1)
+        self._plan = make_plan_fn(cfg)
+        self.variables = jax.tree_util.tree_map(jax.numpy.asarray, variables)
+        intr, extr, _ = camera_matrices(load_camera_config(cfg.sim.camera_config), cfg.data.image_size)
+        self.intrinsics = intr.astype(np.float32)
+        self.extrinsics = extr.astype(np.float32)
+
+    def plan_arrays(self, images: np.ndarray, target: np.ndarray, intrinsics: np.ndarray | None = None,
+                    extrinsics: np.ndarray | None = None) -> dict[str, np.ndarray]:
+        """Run the network on preprocessed images (B, 4, H, W, 3) float32 and targets (B, 2)
+        (camera matrices (B, 4, 3, 3) / (B, 4, 4, 4): the simulated rig's unless given);
+        returns numpy raw_points, num_valid, points, headings with B rows."""
+        b = images.shape[0]
+        if intrinsics is None:
+            intrinsics = np.broadcast_to(self.intrinsics, (b, *self.intrinsics.shape))
+        if extrinsics is None:
+            extrinsics = np.broadcast_to(self.extrinsics, (b, *self.extrinsics.shape))
+        out = {k: [] for k in ("raw_points", "num_valid", "points", "headings")}
+        for start in range(0, b, self.batch_size):
+            rows = [np.asarray(a[start:start + self.batch_size], np.float32)
+                    for a in (images, intrinsics, extrinsics, target)]
+            real = rows[0].shape[0]
+            if real < self.batch_size:  # pad to the compiled batch by repeating the last row
+                rows = [np.concatenate([a, np.repeat(a[-1:], self.batch_size - real, 0)]) for a in rows]
+            res = self._plan(self.variables, *rows)
+            for key in out:
+                out[key].append(np.asarray(getattr(res, key))[:real])
+        return {k: np.concatenate(v) for k, v in out.items()}
+
+    def plan(self, observations: Sequence[Observation]) -> list[Plan | None]:
+        from jparking.data.transforms import preprocess_images
+
+        if not observations:
+            return []
+        images = np.stack([preprocess_images(o.images, self.cfg.data) for o in observations])
+        target = np.stack([np.asarray(o.target_ego, np.float32) for o in observations])
+        res = self.plan_arrays(images, target)
+        plans: list[Plan | None] = []
+        for i in range(len(observations)):
+            n = int(res["num_valid"][i])
+            if n == 0:  # no waypoint: stay where we are
+                plans.append(Plan(np.zeros((1, 2)), None, np.zeros((0, 2))))
+                continue
+            xy = np.concatenate([np.zeros((1, 2)), np.asarray(res["points"][i], np.float64)])
+            plans.append(Plan(xy, None, np.asarray(res["raw_points"][i][:n], np.float64)))
+        return plans
+
+
+PLANNERS = ("model", "expert")
+
+
+def make_planner(kind: str, cfg: Config, variables=None, batch_size: int = 1, seed: int = 0) -> Planner:
+    """Build a planner by name: "model" (needs `variables`) or "expert"."""
+    if kind == "model":
+        if variables is None:
+            raise ValueError("--planner model needs trained variables (give --workdir)")
+        return ModelPlanner(cfg, variables, batch_size)
+    if kind == "expert":
+        return ExpertPlanner(cfg.sim, seed)
+    raise ValueError(f"planner = {kind!r}: expected one of {list(PLANNERS)}")

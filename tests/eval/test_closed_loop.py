@@ -1,0 +1,68 @@
+"""Closed-loop episodes: outcomes of planners that cannot park, and the expert upper bound."""
+
+import math
+import time
+
+import numpy as np
+import pytest
+
+from jparking.config import load_config
+from jparking.eval.closed_loop import EpisodeSpec, make_episodes, run_episodes, slot_errors
+from jparking.eval.metrics import closed_loop_metrics
+from jparking.eval.planners import ExpertPlanner, StraightLinePlanner
+from jparking.sim.scene import generate_scene
+
+CFG = load_config("configs/tiny.yaml")
+SEED = CFG.eval.seed + 1
+
+
+def _occupied_neighbour(scene):
+    """A slot beside the target (same row) holding a parked car."""
+    t = scene.target
+    for s in scene.slots:
+        if s.row == t.row and abs(s.index - t.index) == 1:
+            for o in scene.obstacles:
+                if o.kind == "car_body" and np.all(np.abs(s.to_slot_frame(np.array(o.center))) < (s.depth / 2, s.width / 2)):
+                    return s
+    raise AssertionError("scene B without a parked neighbour")
+
+
+def test_straight_line_does_not_park_and_stops_outside_the_slot():
+    scene = generate_scene(SEED, "B", CFG.sim)
+    # In the aisle beyond the target slot, heading along the aisle: reversing straight passes the
+    # slot's mouth without ever turning in.
+    start = (scene.target.center[0] + 5.0, 0.0, 0.0)
+    [res] = run_episodes([EpisodeSpec(0, "B", SEED, 0, start=start)], StraightLinePlanner(length=4.0), CFG)
+    assert res.outcome.outcome == "no_slot"
+    assert np.linalg.norm(res.driven[-1, :2] - (start[0] - 4.0, 0.0)) < 0.1  # stopped at the line's end
+    assert res.outcome.time_s < 8.0 and len(res.plans) == 1
+
+
+def test_reversing_into_a_parked_neighbour_is_a_collision():
+    scene = generate_scene(SEED, "B", CFG.sim)
+    n = _occupied_neighbour(scene)
+    # Nose-out in front of the occupied slot, rear bumper 1 m from its mouth.
+    d = n.depth / 2 + 1.0 + CFG.sim.rear_overhang
+    start = (n.center[0] + d * math.cos(n.yaw), n.center[1] + d * math.sin(n.yaw), n.yaw)
+    specs = [EpisodeSpec(0, "B", SEED, 0, start=start),
+             EpisodeSpec(1, "B", SEED, 0, start=(scene.target.center[0] + 5.0, 0.0, 0.0))]
+    res = run_episodes(specs, StraightLinePlanner(length=4.0), CFG)  # two episodes in lockstep
+    assert [r.outcome.outcome for r in res] == ["collision", "no_slot"]
+    assert 1.0 < res[0].outcome.time_s < 4.0
+
+
+def test_slot_errors_of_the_target_pose_are_zero():
+    scene = generate_scene(SEED, "C", CFG.sim)
+    lat, lon, yaw = slot_errors(scene, scene.target_pose(CFG.sim), CFG)
+    assert abs(lat) < 1e-9 and abs(lon) < 1e-9 and abs(yaw) < 1e-9
+
+
+def test_episodes_are_held_out_and_cycle_scenes_and_sides():
+    specs = make_episodes(CFG, 6, ("A", "B", "C"))
+    assert [s.scene_type for s in specs] == list("ABCABC")
+    assert [s.side for s in specs] == [1, 1, 1, -1, -1, -1]
+    assert specs[0].scene_seed == CFG.eval.seed
+    with pytest.raises(ValueError, match="overlap"):
+        make_episodes(CFG, 3, ("A",), seed=CFG.sim.seed)
+    with pytest.raises(ValueError, match="scenes"):
+        make_episodes(CFG, 3, ("D",))
