@@ -38,6 +38,7 @@ class DecodeSample(grain.transforms.Map):
 
     def __init__(self, cfg: DataConfig):
         self.cfg = cfg
+        cv2.setNumThreads(1)  # one decode per worker process; no oversubscription of cores
 
     def map(self, s: Sample) -> dict[str, np.ndarray]:
         imgs = []
@@ -46,7 +47,7 @@ class DecodeSample(grain.transforms.Map):
             if bgr is None:
                 raise ValueError(f"{path}: cannot decode PNG (sample {s.name})")
             imgs.append(cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB))
-        return decoded_arrays(s, preprocess_images(np.stack(imgs), self.cfg))
+        return decoded_arrays(s, preprocess_images(imgs, self.cfg))
 
 
 def decoded_arrays(s: Sample, images: np.ndarray) -> dict[str, np.ndarray]:

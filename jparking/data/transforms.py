@@ -9,15 +9,23 @@ import numpy as np
 from jparking.config import DataConfig
 
 
-def preprocess_images(images_rgb: np.ndarray, data_cfg: DataConfig) -> np.ndarray:
-    """(N, h, w, 3) uint8 RGB -> (N, H, W, 3) float32: nearest resize to `image_size`, [0, 1],
-    ImageNet mean/std."""
-    h, w = data_cfg.image_size
+def normalisation_table(data_cfg: DataConfig) -> np.ndarray:
+    """(1, 256, 3) float32: (v / 255 − mean) / std per channel for every byte value v, so that
+    normalising an image is one table look-up (cv2.LUT), bit-identical to the arithmetic."""
     mean = np.asarray(data_cfg.image_mean, np.float32)
     std = np.asarray(data_cfg.image_std, np.float32)
-    out = np.empty((images_rgb.shape[0], h, w, 3), np.float32)
+    v = np.arange(256, dtype=np.float32)[:, None]
+    return np.ascontiguousarray(((v / np.float32(255.0) - mean) / std)[None]).astype(np.float32)
+
+
+def preprocess_images(images_rgb, data_cfg: DataConfig) -> np.ndarray:
+    """(N, h, w, 3) uint8 RGB (an array or a list of images) -> (N, H, W, 3) float32: nearest
+    resize to `image_size`, [0, 1], ImageNet mean/std."""
+    h, w = data_cfg.image_size
+    lut = normalisation_table(data_cfg)
+    out = np.empty((len(images_rgb), h, w, 3), np.float32)
     for i, img in enumerate(images_rgb):  # N = 4 cameras; not inside jitted code
         if img.shape[:2] != (h, w):
             img = cv2.resize(img, (w, h), interpolation=cv2.INTER_NEAREST)
-        out[i] = (img.astype(np.float32) / 255.0 - mean) / std
+        out[i] = cv2.LUT(np.ascontiguousarray(img), lut)
     return out
