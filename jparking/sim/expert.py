@@ -270,11 +270,13 @@ def _with_wobble(man: Maneuver, scene, sim_cfg, rng, margin, rects, r_min) -> Ma
 # ----------------------------------------------------------------------------------------------
 
 
-def sample_start(scene: Scene, rng: np.random.Generator, sim_cfg: SimConfig,
+def sample_start(scene: Scene, rng: np.random.Generator, sim_cfg: SimConfig, side: int = 0,
                  yaw_change_deg: tuple[float, float] = (55.0, 130.0), max_tries: int = 200) -> np.ndarray:
     """(3,) a collision-free start pose in the aisle near the target, past the slot on either
     side, heading along the aisle (± a swing), such that the total yaw change to the parked
-    pose lies in `yaw_change_deg` (the reference keeps 50°–135°)."""
+    pose lies in `yaw_change_deg` (the reference keeps 50°–135°). `side` +1 asks for a start
+    from which the car turns left into the slot (positive yaw change: a `_left` task), −1 right,
+    0 either."""
     goal = scene.target_pose(sim_cfg)
     slot = scene.target
     row = slot.row
@@ -282,6 +284,8 @@ def sample_start(scene: Scene, rng: np.random.Generator, sim_cfg: SimConfig,
     rects = vehicle.obstacle_rects(scene)
     for _ in range(max_tries):
         direction = 1.0 if rng.random() < 0.5 else -1.0  # driving along +x or -x before reversing
+        if side:  # the yaw change's sign is -row·direction
+            direction = -float(np.sign(side)) * row
         base = 0.0 if direction > 0 else math.pi
         # a swing of the nose away from (or towards) the slot row before reversing
         swing = rng.uniform(-30.0, 25.0)

@@ -1,0 +1,260 @@
+"""Write a simulated dataset in the reference's layout (SPEC §2).
+
+    python -m jparking.sim.generate --out DIR --tasks N --val-tasks M --seed S [--scenes A,B,C] [--workers K]
+
+gives
+```
+DIR/train/scene_<A|B|C>/task_<NNNN>_<left|right>/      DIR/val/...
+    camera_config_right_hand.json
+    rgb_front/0000.png rgb_left/0000.png rgb_right/0000.png rgb_rear/0000.png ...
+    measurements/0000.json     {"x", "y", "z", "roll", "yaw", "pitch"}: world pose, degrees
+    parking_goal/0001.json     {"x", "y", "z", "yaw"}: the parked pose
+    scene.json                 {"scene": Scene.to_dict(), "start": [x, y, yaw], ...}
+```
+One task is one reverse-in maneuver of the expert in its own procedurally generated lot: a
+random start in the aisle, the expert's path, frames every `expert_speed / record_hz` metres of
+it (the car driving at `expert_speed` and recorded at `record_hz`), the last frame being the
+parked pose. Only tasks whose total yaw change is 50°–135° are kept, as in the reference.
+Task folders end in `_left` when the yaw change is positive, `_right` otherwise.
+
+Determinism: task i of a split draws everything from (seed, split, i), so the bytes written do
+not depend on the number of workers or their scheduling. Scene seeds of different splits are
+disjoint by construction (`scene_seed`), whatever the seeds.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import multiprocessing as mp
+import os
+import shutil
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from jparking import geometry
+from jparking.config import SimConfig
+from jparking.sim import expert
+from jparking.sim.renderer import Renderer
+from jparking.sim.scene import SCENE_TYPES, generate_scene
+
+SPLITS = {"train": 0, "val": 1, "test": 2}  # scene seeds of split k are ≡ k (mod 4)
+YAW_CHANGE_DEG = (50.0, 135.0)
+PNG_PARAMS = [cv2.IMWRITE_PNG_COMPRESSION, 3]
+
+
+def scene_seed(seed: int, split: str, index: int, attempt: int = 0) -> int:
+    """The lot seed of task `index` of `split`; different splits never share one."""
+    h = int(np.random.SeedSequence([int(seed), SPLITS[split], int(index), int(attempt)]).generate_state(1)[0])
+    return (h >> 2) * 4 + SPLITS[split]
+
+
+@dataclass(frozen=True)
+class TaskSpec:
+    split: str
+    index: int
+    scene_type: str
+    seed: int
+    out_dir: str
+
+
+def camera_config_for(sim_cfg: SimConfig) -> dict:
+    """The rig of `sim_cfg` with its intrinsics at the render size (what the PNGs are)."""
+    cfg = geometry.load_camera_config(sim_cfg.camera_config or None)
+    w, h = sim_cfg.render_size
+    return {cam: {"extrinsics": {k: float(cfg[cam]["extrinsics"][k]) for k in ("x", "y", "z", "roll", "pitch", "yaw")},
+                  "intrinsics": {"width": int(w), "height": int(h), "fov": float(cfg[cam]["intrinsics"]["fov"])}}
+            for cam in geometry.CAMERAS}
+
+
+def plan_task(spec: TaskSpec, sim_cfg: SimConfig, max_starts: int = 30, max_scenes: int = 20):
+    """(scene, start, maneuver, frames (F, 3)) of a task, retrying starts, then lots."""
+    step = sim_cfg.expert_speed / sim_cfg.record_hz
+    for attempt in range(max_scenes):
+        sseed = scene_seed(spec.seed, spec.split, spec.index, attempt)
+        scene = generate_scene(sseed, spec.scene_type, sim_cfg)
+        rng = np.random.default_rng([sseed, 7])
+        for _ in range(max_starts):
+            try:
+                start = expert.sample_start(scene, rng, sim_cfg)
+            except RuntimeError:
+                break
+            man = expert.plan_maneuver(scene, start, sim_cfg, rng=rng)
+            if man is None:
+                continue
+            # frames every `step` metres, aligned so that the last one is the parked pose
+            n = int(math.floor(man.length / step + 1e-9)) + 1
+            u = man.length - step * np.arange(n - 1, -1, -1)
+            frames = man.poses(u)
+            change = math.degrees(expert.yaw_change(frames))
+            if YAW_CHANGE_DEG[0] <= abs(change) <= YAW_CHANGE_DEG[1] and n >= 2:
+                return scene, start, man, frames
+    raise RuntimeError(f"{spec.split} task {spec.index}: no valid maneuver after {max_scenes} lots")
+
+
+def write_task(spec: TaskSpec, sim_cfg: SimConfig) -> str:
+    """Render and write one task; returns its folder. Written to a temporary folder first."""
+    scene, start, man, frames = plan_task(spec, sim_cfg)
+    side = "left" if expert.yaw_change(frames) > 0 else "right"
+    final = Path(spec.out_dir) / spec.split / f"scene_{spec.scene_type}" / f"task_{spec.index:04d}_{side}"
+    tmp = final.with_name(final.name + ".partial")
+    if tmp.exists():
+        shutil.rmtree(tmp)
+    for folder in (*geometry.CAMERA_FOLDERS, "measurements", "parking_goal"):
+        (tmp / folder).mkdir(parents=True)
+    cam_cfg = camera_config_for(sim_cfg)
+    _write_json(tmp / "camera_config_right_hand.json", cam_cfg)
+    renderer = Renderer(scene, cam_cfg, render_size=sim_cfg.render_size)
+    for f, pose in enumerate(frames):
+        imgs = renderer.render(pose)
+        for folder, img in zip(geometry.CAMERA_FOLDERS, imgs):
+            ok = cv2.imwrite(str(tmp / folder / f"{f:04d}.png"), cv2.cvtColor(img, cv2.COLOR_RGB2BGR), PNG_PARAMS)
+            if not ok:
+                raise OSError(f"cannot write {tmp / folder / f'{f:04d}.png'}")
+        _write_json(tmp / "measurements" / f"{f:04d}.json",
+                    {"x": float(pose[0]), "y": float(pose[1]), "z": 0.0, "roll": 0.0,
+                     "yaw": float(math.degrees(pose[2])), "pitch": 0.0})
+    goal = frames[-1]
+    _write_json(tmp / "parking_goal" / "0001.json",
+                {"x": float(goal[0]), "y": float(goal[1]), "z": 0.0, "yaw": float(math.degrees(goal[2]))})
+    _write_json(tmp / "scene.json", {
+        "scene": scene.to_dict(), "start": [float(v) for v in start],
+        "target_pose": [float(v) for v in scene.target_pose(sim_cfg)],
+        "maneuver": {"radius": man.radius, "straight": man.straight, "length": man.length,
+                     "wobble": list(man.wobble)},
+        "split": spec.split, "index": spec.index, "seed": spec.seed,
+        "car": {"wheelbase": sim_cfg.wheelbase, "length": sim_cfg.length, "width": sim_cfg.width,
+                "rear_overhang": sim_cfg.rear_overhang, "max_steer_deg": sim_cfg.max_steer_deg},
+        "frame_step_m": sim_cfg.expert_speed / sim_cfg.record_hz,
+    })
+    if final.exists():
+        shutil.rmtree(final)
+    os.replace(tmp, final)
+    return str(final)
+
+
+def _write_json(path: Path, obj) -> None:
+    path.write_text(json.dumps(obj, indent=1) + "\n")
+
+
+def _worker_init():
+    cv2.setNumThreads(1)  # one process per core: OpenCV's own threads would only compete
+
+
+def _run(args):
+    spec, sim_cfg = args
+    return write_task(spec, sim_cfg)
+
+
+def generate_dataset(out_dir, train_tasks: int, val_tasks: int, seed: int, scenes=("A", "B", "C"),
+                     workers: int = 2, sim_cfg: SimConfig | None = None, progress: bool = True,
+                     overwrite: bool = False) -> list[str]:
+    """Write `train_tasks` + `val_tasks` tasks under out_dir/train and out_dir/val, scene types
+    cycling through `scenes`, over `workers` processes. Returns the task folders. A split
+    folder that already holds tasks is an error unless `overwrite` (which removes it first)."""
+    sim_cfg = sim_cfg or SimConfig()
+    scenes = tuple(scenes)
+    bad = [s for s in scenes if s not in SCENE_TYPES]
+    if bad or not scenes:
+        raise ValueError(f"scenes {scenes!r}: expected a non-empty subset of {list(SCENE_TYPES)}")
+    if train_tasks < 1 or val_tasks < 0:
+        raise ValueError(f"train_tasks={train_tasks}, val_tasks={val_tasks}: need >= 1 train task and >= 0 val tasks")
+    out = Path(out_dir)
+    for split, n in (("train", train_tasks), ("val", val_tasks)):
+        d = out / split
+        if d.exists() and any(d.iterdir()):
+            if not overwrite:
+                raise FileExistsError(f"{d} already holds data; choose another --out or pass --overwrite")
+            shutil.rmtree(d)
+    out.mkdir(parents=True, exist_ok=True)
+    specs = [TaskSpec(split, i, scenes[i % len(scenes)], int(seed), str(out))
+             for split, n in (("train", train_tasks), ("val", val_tasks)) for i in range(n)]
+    jobs = [(s, sim_cfg) for s in specs]
+    bar = None
+    if progress:
+        from tqdm import tqdm
+        bar = tqdm(total=len(jobs), desc="tasks", unit="task", file=sys.stderr)
+    results = []
+    if workers <= 1:
+        for job in jobs:
+            results.append(_run(job))
+            if bar is not None:
+                bar.update()
+    else:
+        ctx = mp.get_context("spawn")  # safe even when the caller has JAX/threads running
+        with ctx.Pool(min(workers, len(jobs)), initializer=_worker_init) as pool:
+            for r in pool.imap(_run, jobs):
+                results.append(r)
+                if bar is not None:
+                    bar.update()
+    if bar is not None:
+        bar.close()
+    return results
+
+
+# ----------------------------------------------------------------------------------------------
+# CLI
+# ----------------------------------------------------------------------------------------------
+
+
+def _positive_int(flag: str, minimum: int):
+    def parse(text: str) -> int:
+        try:
+            v = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+        if v < minimum:
+            raise argparse.ArgumentTypeError(f"expected an integer >= {minimum}, got {v}")
+        return v
+    parse.__name__ = flag
+    return parse
+
+
+def parse_scenes(text: str) -> tuple[str, ...]:
+    items = tuple(t.strip().upper() for t in text.split(",") if t.strip())
+    bad = [t for t in items if t not in SCENE_TYPES]
+    if bad or not items:
+        raise argparse.ArgumentTypeError(f"unknown scene letter(s) {bad or [text]}: expected a comma-separated "
+                                         f"subset of {','.join(SCENE_TYPES)}")
+    return items
+
+
+def check_writable(parser: argparse.ArgumentParser, flag: str, path: Path) -> None:
+    """argparse error naming `flag` unless `path` (a folder) can be created and written."""
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+        probe = path / ".jparking_write_test"
+        probe.write_text("")
+        probe.unlink()
+    except OSError as e:
+        parser.error(f"argument {flag}: cannot write to {path}: {e.strerror or e}")
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(prog="python -m jparking.sim.generate", description=__doc__.split("\n\n")[0])
+    p.add_argument("--out", required=True, type=Path, help="dataset root (train/ and val/ go under it)")
+    p.add_argument("--tasks", required=True, type=_positive_int("--tasks", 1), help="training tasks (>= 1)")
+    p.add_argument("--val-tasks", type=_positive_int("--val-tasks", 0), default=0, help="validation tasks (>= 0)")
+    p.add_argument("--seed", type=int, default=0, help="dataset seed")
+    p.add_argument("--scenes", type=parse_scenes, default=SCENE_TYPES, help="scene types, e.g. A,B,C")
+    p.add_argument("--workers", type=_positive_int("--workers", 1), default=2, help="processes")
+    p.add_argument("--overwrite", action="store_true", help="replace existing train/ and val/ folders")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    args = p.parse_args(argv)
+    check_writable(p, "--out", args.out)
+    try:
+        tasks = generate_dataset(args.out, args.tasks, args.val_tasks, args.seed, args.scenes, args.workers,
+                                 progress=not args.no_progress, overwrite=args.overwrite)
+    except FileExistsError as e:
+        p.error(f"argument --out: {e}")
+    print(f"wrote {len(tasks)} tasks under {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,111 @@
+import math
+
+import numpy as np
+import pytest
+
+from jparking.config import SimConfig
+from jparking.geometry import se2_to_ego, wrap_angle
+from jparking.sim import expert, vehicle
+from jparking.sim.generate import TaskSpec, plan_task
+from jparking.sim.scene import generate_scene
+
+CFG = SimConfig()
+R_MIN = expert.min_turning_radius(CFG)
+
+
+def test_dubins_words_reach_their_goal():
+    rng = np.random.default_rng(0)
+    for _ in range(50):
+        q0 = rng.uniform(-5, 5, 3)
+        q1 = rng.uniform(-5, 5, 3)
+        words = expert.dubins_words(q0, q1, 4.0)
+        assert words
+        for word, lengths in words:
+            seg = expert.Segments(tuple(q0), tuple(word), lengths, 4.0)
+            end = seg.end
+            assert np.hypot(*(end[:2] - q1[:2])) < 1e-6, word
+            assert abs(wrap_angle(end[2] - q1[2])) < 1e-6, word
+
+
+def _check_path(scene, path, start=None, straight_poses=5):
+    goal = scene.target_pose()
+    assert np.hypot(*(path[-1, :2] - goal[:2])) < 0.05
+    assert abs(wrap_angle(path[-1, 2] - goal[2])) < math.radians(1)
+    if start is not None:
+        np.testing.assert_allclose(path[0], start, atol=1e-9)
+    assert not vehicle.collisions(scene, path, CFG).any()
+    d = np.diff(path[:, :2], axis=0)
+    ds = np.hypot(d[:, 0], d[:, 1])
+    # every path_step metres of arc length (chords are a hair shorter on arcs and wobbles)
+    assert np.all(ds[:-1] > CFG.path_step * 0.995) and np.all(ds <= CFG.path_step * 1.005)
+    # reverse only: every step goes against the car's heading
+    heading = np.stack([np.cos(path[:-1, 2]), np.sin(path[:-1, 2])], -1)
+    assert np.all(np.einsum("nd,nd->n", d, heading) < 0)
+    # curvature from consecutive poses within the car's limit
+    kappa = np.abs(wrap_angle(np.diff(path[:, 2]))) / np.maximum(ds, 1e-9)
+    assert kappa[ds > 0.02].max() <= 1.0 / R_MIN * 1.01
+    # a final straight inside the slot (at least 0.4 m from the aisle, 0.2 m when re-planning)
+    local = scene.target.to_slot_frame(path[-straight_poses:, :2])
+    assert np.all(np.abs(local[:, 1]) < 1e-3)
+    assert np.all(np.abs(wrap_angle(path[-straight_poses:, 2] - goal[2])) < 1e-6)
+
+
+@pytest.mark.parametrize("scene_type", ["A", "B", "C"])
+def test_expert_paths(scene_type):
+    for seed in range(3):
+        scene = generate_scene(seed, scene_type, CFG)
+        rng = np.random.default_rng(seed)
+        for _ in range(20):
+            start = expert.sample_start(scene, rng, CFG)
+            path = expert.plan_reverse_in(scene, start, CFG, rng=rng)
+            if path is not None:
+                break
+        assert path is not None, (scene_type, seed)
+        _check_path(scene, path, start)
+
+
+def test_side_picks_the_turn_direction():
+    scene = generate_scene(0, "A", CFG)
+    for side in (1, -1):
+        rng = np.random.default_rng(1)
+        for _ in range(5):
+            start = expert.sample_start(scene, rng, CFG, side=side)
+            change = wrap_angle(scene.target_pose()[2] - start[2])
+            assert np.sign(change) == side
+
+
+def test_waypoints_stay_in_the_bev_range():
+    for i, st in enumerate("ABC"):
+        scene, start, man, frames = plan_task(TaskSpec("train", i, st, 0, "/nonexistent"), CFG)
+        change = math.degrees(expert.yaw_change(frames))
+        assert 50 <= abs(change) <= 135
+        last = len(frames) - 1
+        for j in range(len(frames)):
+            idx = np.minimum(j + 3 * (1 + np.arange(30)), last)
+            local = se2_to_ego(frames[j], frames[idx, :2])
+            assert np.abs(local).max() <= 10.0
+
+
+def test_replans_from_midway_poses():
+    """The oracle re-planner: from poses on the way, on or slightly off the first path."""
+    for seed, st in ((0, "B"), (1, "C"), (2, "A")):
+        scene = generate_scene(seed, st, CFG)
+        rng = np.random.default_rng(seed)
+        path = None
+        while path is None:
+            path = expert.plan_reverse_in(scene, expert.sample_start(scene, rng, CFG), CFG, rng=rng)
+        for frac, lateral, dyaw in ((0.3, 0.0, 0.0), (0.5, 0.05, 1.0), (0.8, -0.03, -0.5)):
+            p = path[int(frac * (len(path) - 1))].copy()
+            p[0] += -math.sin(p[2]) * lateral
+            p[1] += math.cos(p[2]) * lateral
+            p[2] += math.radians(dyaw)
+            again = expert.plan_reverse_in(scene, p, CFG)
+            assert again is not None, (seed, frac)
+            _check_path(scene, again, p, straight_poses=3)
+
+
+def test_no_maneuver_gives_none():
+    scene = generate_scene(0, "B", CFG)
+    body = next(b for b in scene.obstacles if b.kind == "car_body")
+    inside = np.array([body.center[0], body.center[1], body.yaw])  # inside a parked car
+    assert expert.plan_reverse_in(scene, inside, CFG) is None

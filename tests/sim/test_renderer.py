@@ -1,0 +1,113 @@
+"""The renderer agrees with geometry's cameras, and occludes correctly."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from jparking import geometry
+from jparking.sim.renderer import Renderer
+from jparking.sim.scene import Box, generate_scene
+
+MAGENTA = (255, 0, 255)
+
+
+def _empty_scene(kind="ground"):
+    s = generate_scene(1, "A", kind=kind)
+    return dataclasses.replace(s, obstacles=[])
+
+
+def _project(cam_cfg, cam_index, ego_xyyaw, point_w, size):
+    """Pixel (u, v) of a world point in camera `cam_index` by geometry's K and veh2cam."""
+    ks, v2c, _ = geometry.camera_matrices(cam_cfg, image_size=(size[1], size[0]))
+    p_ego = np.append(geometry.se2_to_ego(np.asarray(ego_xyyaw), np.asarray(point_w[:2])), point_w[2])
+    p_opt = v2c[cam_index] @ np.append(p_ego, 1.0)
+    uvw = ks[cam_index] @ p_opt[:3]
+    return uvw[:2] / uvw[2]
+
+
+def _blob_centre(img, rgb=MAGENTA):
+    """Centroid of the magenta marker, weighted by how magenta each pixel is (the mip levels
+    blur it into the asphalt)."""
+    f = img.astype(float)
+    w = np.clip(np.minimum(f[..., 0], f[..., 2]) - f[..., 1] - 40, 0, None)
+    assert w.sum() > 0, "marker not visible"
+    ys, xs = np.mgrid[: img.shape[0], : img.shape[1]]
+    return np.array([(xs * w).sum() / w.sum(), (ys * w).sum() / w.sum()])
+
+
+RIG_SMALL = {cam: {"extrinsics": dict(geometry.REFERENCE_CAMERA_CONFIG[cam]["extrinsics"]),
+                   "intrinsics": {"width": 320, "height": 200, "fov": 100}} for cam in geometry.CAMERAS}
+
+
+@pytest.mark.parametrize("cam_cfg,size", [(geometry.REFERENCE_CAMERA_CONFIG, (480, 270)), (RIG_SMALL, (320, 200))])
+def test_ground_point_lands_where_geometry_says(cam_cfg, size):
+    scene = _empty_scene()
+    ego = np.array([1.0, 0.5, 0.4])
+    # one marker in front of each camera, 3-4 m away in the ego frame
+    markers_ego = {0: (6.5, 0.3), 1: (2.0, 3.2), 2: (2.2, -3.0), 3: (-4.0, -0.4)}
+    c, s = np.cos(ego[2]), np.sin(ego[2])
+    r = Renderer(scene, cam_cfg, render_size=size)
+    worlds = {}
+    for cam, (ex, ey) in markers_ego.items():
+        worlds[cam] = np.array([ego[0] + c * ex - s * ey, ego[1] + s * ex + c * ey, 0.0])
+        r.mark_ground(worlds[cam][:2], 0.1, MAGENTA)
+    imgs = r.render(ego)
+    assert imgs.shape == (4, size[1], size[0], 3) and imgs.dtype == np.uint8
+    for cam, pw in worlds.items():
+        want = _project(cam_cfg, cam, ego, pw, size)
+        got = _blob_centre(imgs[cam], MAGENTA)
+        assert np.abs(got - want).max() < 1.0, (cam, got, want)
+
+
+def test_box_in_front_of_a_ground_mark_hides_it():
+    scene = _empty_scene()
+    ego = np.array([0.0, 0.0, 0.0])
+    mark = np.array([8.0, 0.0, 0.0])
+    r = Renderer(scene, render_size=(480, 270))
+    r.mark_ground(mark[:2], 0.3, MAGENTA)
+    u, v = np.round(_project(geometry.REFERENCE_CAMERA_CONFIG, 0, ego, mark, (480, 270))).astype(int)
+    assert np.abs(r.render(ego)[0, v, u].astype(int) - MAGENTA).sum() < 120
+    # a red box standing between the front camera and the mark
+    box = Box((6.0, 0.0), 0.0, 0.6, 1.5, 1.2, 0.0, (0.9, 0.05, 0.05), "obstacle")
+    r2 = Renderer(dataclasses.replace(scene, obstacles=[box]), render_size=(480, 270))
+    r2.mark_ground(mark[:2], 0.3, MAGENTA)
+    px = r2.render(ego)[0, v, u].astype(int)
+    assert np.abs(px - MAGENTA).sum() > 200
+    assert px[0] > 2 * px[1] and px[0] > 2 * px[2]  # red, shaded
+
+
+@pytest.mark.parametrize("order", [0, 1])
+def test_nearer_box_wins_whatever_the_list_order(order):
+    scene = _empty_scene()
+    ego = np.array([0.0, 0.0, 0.0])
+    near = Box((7.0, 0.0), 0.0, 0.5, 1.0, 1.0, 0.0, (0.9, 0.05, 0.05), "obstacle")
+    # a long wall behind it, whose closest point to the camera is nearer than the red box's
+    far = Box((9.0, 0.0), 1.2, 14.0, 0.3, 2.0, 0.0, (0.05, 0.05, 0.9), "wall")
+    boxes = [near, far] if order == 0 else [far, near]
+    r = Renderer(dataclasses.replace(scene, obstacles=boxes), render_size=(480, 270))
+    u, v = np.round(_project(geometry.REFERENCE_CAMERA_CONFIG, 0, ego, np.array([6.75, 0.0, 0.5]),
+                             (480, 270))).astype(int)
+    px = r.render(ego)[0, v, u].astype(int)
+    assert px[0] > 2 * px[2], px
+    # and beside the red box the blue wall shows
+    u2, v2 = np.round(_project(geometry.REFERENCE_CAMERA_CONFIG, 0, ego, np.array([9.0, -1.5, 1.0]),
+                               (480, 270))).astype(int)
+    px2 = r.render(ego)[0, v2, u2].astype(int)
+    assert px2[2] > 2 * px2[0], px2
+
+
+@pytest.mark.parametrize("kind", ["ground", "underground"])
+def test_lines_cars_and_sky_or_ceiling_are_visible(kind):
+    s = generate_scene(2, "B", kind=kind)
+    r = Renderer(s)
+    x, y, yaw = s.target_pose()
+    imgs = r.render((x, y, yaw))  # parked: neighbours beside, lines all around
+    assert imgs.std() > 10
+    again = r.render((x, y, yaw))
+    np.testing.assert_array_equal(imgs, again)
+    top = imgs[0, :20].reshape(-1, 3).mean(0)
+    if kind == "ground":
+        assert top[2] > top[0]  # bluish sky
+    else:
+        assert top.mean() < 200
