@@ -11,6 +11,11 @@ TINY_SIM = SimConfig(render_size=(96, 54))
 
 
 @pytest.fixture(scope="session")
+def tiny_sim() -> SimConfig:
+    return TINY_SIM
+
+
+@pytest.fixture(scope="session")
 def tiny_dataset(tmp_path_factory):
     from jparking.sim.generate import generate_dataset
 

@@ -1,0 +1,119 @@
+"""The dataset writer: layout, determinism, the reader's view of it, CLI errors."""
+
+import hashlib
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from jparking import geometry
+from jparking.sim.generate import SPLITS, generate_dataset, scene_seed
+from jparking.sim.scene import Scene
+
+from jparking.config import SimConfig
+
+TINY_SIM = SimConfig(render_size=(96, 54))  # as in conftest.py's tiny_dataset
+
+
+def _digest(root: Path) -> dict[str, str]:
+    return {str(p.relative_to(root)): hashlib.sha256(p.read_bytes()).hexdigest()
+            for p in sorted(root.rglob("*")) if p.is_file()}
+
+
+def test_layout(tiny_dataset, tiny_sim):
+    assert tiny_sim == TINY_SIM
+    out, tasks = tiny_dataset
+    assert len(tasks) == 3
+    train = sorted((out / "train").glob("*/*"))
+    val = sorted((out / "val").glob("*/*"))
+    assert len(train) == 2 and len(val) == 1
+    for task in train + val:
+        assert task.name.endswith(("_left", "_right"))
+        cam = json.loads((task / "camera_config_right_hand.json").read_text())
+        assert geometry.load_camera_config(task / "camera_config_right_hand.json") == cam
+        frames = sorted((task / "measurements").glob("*.json"))
+        n = len(frames)
+        assert n > 30 and [p.stem for p in frames] == [f"{i:04d}" for i in range(n)]
+        for folder in geometry.CAMERA_FOLDERS:
+            pngs = sorted((task / folder).glob("*.png"))
+            assert [p.stem for p in pngs] == [f"{i:04d}" for i in range(n)]
+        img = cv2.imread(str(task / "rgb_front" / "0000.png"))
+        assert img.shape == (TINY_SIM.render_size[1], TINY_SIM.render_size[0], 3)
+        poses = [json.loads(p.read_text()) for p in frames]
+        assert set(poses[0]) == {"x", "y", "z", "roll", "yaw", "pitch"}
+        yaws = np.radians([p["yaw"] for p in poses])
+        change = np.degrees(np.sum(geometry.wrap_angle(np.diff(yaws))))
+        assert 50 <= abs(change) <= 135
+        assert task.name.endswith("_left") == (change > 0)
+        # frames every expert_speed / record_hz metres, the last one the parked pose
+        xy = np.array([[p["x"], p["y"]] for p in poses])
+        step = np.hypot(*np.diff(xy, axis=0).T)
+        np.testing.assert_allclose(step, TINY_SIM.expert_speed / TINY_SIM.record_hz, rtol=0.01)
+        info = json.loads((task / "scene.json").read_text())
+        scene = Scene.from_dict(info["scene"])
+        goal = json.loads((task / "parking_goal" / "0001.json").read_text())
+        np.testing.assert_allclose([goal["x"], goal["y"]], scene.target_pose()[:2], atol=1e-9)
+        np.testing.assert_allclose([poses[-1]["x"], poses[-1]["y"]], scene.target_pose()[:2], atol=1e-9)
+        assert scene.scene_type in task.parent.name
+
+
+def test_val_lots_are_not_train_lots(tiny_dataset):
+    out, _ = tiny_dataset
+    seeds = {split: {json.loads(p.read_text())["scene"]["seed"] for p in (out / split).glob("*/*/scene.json")}
+             for split in ("train", "val")}
+    assert not seeds["train"] & seeds["val"]
+    for i in range(50):
+        assert scene_seed(0, "train", i) % 4 == SPLITS["train"]
+        assert scene_seed(0, "val", i) % 4 == SPLITS["val"]
+
+
+def test_same_seed_same_bytes(tiny_dataset, tmp_path):
+    """Rewriting the tiny dataset with 2 worker processes gives the very same files."""
+    out, _ = tiny_dataset
+    generate_dataset(tmp_path, 2, 1, seed=5, scenes=("B", "C"), workers=2, sim_cfg=TINY_SIM, progress=False)
+    assert _digest(tmp_path) == _digest(out)
+
+
+def test_reader_reads_every_frame(tiny_dataset):
+    reader = pytest.importorskip("jparking.data.reader")
+    from jparking.config import DataConfig
+
+    out, _ = tiny_dataset
+    for split in ("train", "val"):
+        samples, skips = reader.scan_split(out, split, DataConfig())
+        assert skips == []
+        n_frames = sum(len(list(t.glob("measurements/*.json"))) for t in (out / split).glob("*/*"))
+        assert len(samples) == n_frames
+
+
+def test_existing_data_is_not_overwritten_silently(tiny_dataset):
+    out, _ = tiny_dataset
+    with pytest.raises(FileExistsError, match="overwrite"):
+        generate_dataset(out, 1, 0, seed=5, workers=1, sim_cfg=TINY_SIM, progress=False)
+
+
+def _cli(*args):
+    return subprocess.run([sys.executable, "-m", "jparking.sim.generate", *args], capture_output=True, text=True,
+                          timeout=120)
+
+
+@pytest.mark.parametrize("args,flag,words", [
+    (["--tasks", "0"], "--tasks", ">= 1"),
+    (["--tasks", "1", "--scenes", "A,X"], "--scenes", "unknown scene"),
+])
+def test_cli_rejects_bad_arguments(tmp_path, args, flag, words):
+    r = _cli("--out", str(tmp_path / "d"), *args)
+    assert r.returncode == 2
+    assert f"argument {flag}" in r.stderr and words in r.stderr, r.stderr
+
+
+def test_cli_rejects_an_unwritable_directory(tmp_path):
+    blocker = tmp_path / "file"
+    blocker.write_text("not a folder")
+    r = _cli("--out", str(blocker / "data"), "--tasks", "1")
+    assert r.returncode == 2
+    assert "argument --out" in r.stderr and "cannot write" in r.stderr, r.stderr
