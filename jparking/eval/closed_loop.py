@@ -39,28 +39,32 @@ FRAME_SCALE = 0.5
 
 @dataclass(frozen=True)
 class EpisodeSpec:
-    """One episode: scene type and seed of its held-out world, seed of its start, which side of
-    the slot the start is on (+1 / −1, or 0 to let the sampler choose) and an explicit start
-    pose (x, y, yaw) that overrides the sampled one (tests)."""
+    """One episode: its index and scene type, the evaluation seed it is drawn from, and the side
+    of the slot its start is on (+1: the car turns left into the slot, −1 right, 0 either).
+    `scene_seed` / `start` pin the lot and the start pose (tests); by default both are drawn
+    (see `resolve_episode`)."""
 
     index: int
     scene_type: str
-    scene_seed: int
-    start_seed: int
+    seed: int
     side: int = 0
+    scene_seed: int | None = None
     start: tuple[float, float, float] | None = None
 
 
 @dataclass
 class EpisodeResult:
-    """An episode's outcome and what happened: the scene (Scene.to_dict()), start pose, driven
-    rear-axle poses (T, 3) at TRACE_HZ, every plan as (time, world poses (M, 2)), and the frames
-    recorded for the animation as (time, pose (3,), images (4, h, w, 3) uint8)."""
+    """An episode's outcome and what happened: the scene (Scene.to_dict(); its `seed` is the lot
+    actually used), start pose, the expert's path from the start (M, 3) (None when pinned
+    episodes have none), driven rear-axle poses (T, 3) at TRACE_HZ, every plan as (time, world
+    points (M, 2)), and the frames recorded for the animation as (time, pose (3,), images
+    (4, h, w, 3) uint8)."""
 
     spec: EpisodeSpec
     outcome: EpisodeOutcome
     scene: dict
     start: np.ndarray
+    expert_path: np.ndarray | None
     driven: np.ndarray
     plans: list[tuple[float, np.ndarray]] = field(default_factory=list)
     frames: list[tuple[float, np.ndarray, np.ndarray]] = field(default_factory=list)
@@ -68,23 +72,62 @@ class EpisodeResult:
 
 def make_episodes(cfg: Config, episodes: int | None = None, scenes: Sequence[str] | None = None,
                   seed: int | None = None) -> list[EpisodeSpec]:
-    """Held-out episodes: scene types cycle through `scenes`, episode i's world has seed
-    `seed + i` (EvalConfig.seed by default, far from the training worlds' seeds) and its start
-    alternates between the two sides of the slot."""
+    """Held-out episodes from `seed` (EvalConfig.seed by default): scene types cycle through
+    `scenes` and the start alternates between the two sides of the slot (turning left into it
+    for one round of scene types, then right)."""
     episodes = cfg.eval.episodes if episodes is None else episodes
     scenes = tuple(cfg.sim.scenes if scenes is None else scenes)
     seed = cfg.eval.seed if seed is None else seed
     bad = [s for s in scenes if s not in ("A", "B", "C")]
     if bad or not scenes:
         raise ValueError(f"scenes = {list(scenes)}: expected a non-empty subset of A, B, C")
-    train_lo = cfg.sim.seed
-    train_hi = cfg.sim.seed + 10 * (cfg.sim.train_tasks + cfg.sim.val_tasks)
-    if seed < train_hi and seed + episodes > train_lo:
-        raise ValueError(f"evaluation seeds {seed}..{seed + episodes - 1} overlap the seeds of the "
-                         f"generated dataset (sim.seed = {cfg.sim.seed}); pick --seed >= {train_hi}")
-    return [EpisodeSpec(index=i, scene_type=scenes[i % len(scenes)], scene_seed=seed + i,
-                        start_seed=seed + i, side=1 if (i // len(scenes)) % 2 == 0 else -1)
-            for i in range(episodes)]
+    if episodes < 1:
+        raise ValueError(f"episodes = {episodes}: expected at least 1")
+    return [EpisodeSpec(index=i, scene_type=scenes[i % len(scenes)], seed=seed,
+                        side=1 if (i // len(scenes)) % 2 == 0 else -1) for i in range(episodes)]
+
+
+# Lots tried per episode, and starts per lot, before an episode is declared impossible.
+MAX_LOTS = 20
+MAX_STARTS = 10
+
+
+def resolve_episode(spec: EpisodeSpec, cfg: Config):
+    """(scene, start (3,), expert path (M, 3) or None) of an episode.
+
+    Unpinned episodes draw lot `scene_seed(seed, "test", index, attempt)` of the generator — a
+    seed of the "test" split, which no training or validation lot can have whatever their seed
+    — and starts from `sample_start` on the episode's side, keeping the first start from which
+    the expert (with its steering reserve, `expert_sim_config`) finds a collision-free
+    reverse-in maneuver, so that every counted episode can be parked, trying the next
+    attempt's lot when a lot offers none.
+    """
+    from jparking.eval.planners import expert_sim_config
+    from jparking.sim.expert import plan_reverse_in, sample_start
+    from jparking.sim.generate import scene_seed
+    from jparking.sim.scene import generate_scene
+
+    if spec.scene_seed is not None:
+        scene = generate_scene(spec.scene_seed, spec.scene_type, cfg.sim)
+        if spec.start is not None:
+            start = np.asarray(spec.start, np.float64)
+        else:
+            start = sample_start(scene, np.random.default_rng([spec.scene_seed, 11]), cfg.sim, side=spec.side)
+        return scene, start, plan_reverse_in(scene, start, expert_sim_config(cfg.sim))
+    for attempt in range(MAX_LOTS):
+        sseed = scene_seed(spec.seed, "test", spec.index, attempt)
+        scene = generate_scene(sseed, spec.scene_type, cfg.sim)
+        rng = np.random.default_rng([sseed, 11])
+        for _ in range(MAX_STARTS):
+            try:
+                start = sample_start(scene, rng, cfg.sim, side=spec.side)
+            except RuntimeError:
+                break
+            path = plan_reverse_in(scene, start, expert_sim_config(cfg.sim))
+            if path is not None:
+                return scene, start, path
+    raise RuntimeError(f"episode {spec.index} (scene {spec.scene_type}, seed {spec.seed}): no lot with a "
+                       f"parkable start in {MAX_LOTS} attempts")
 
 
 def slot_errors(scene, pose_xyyaw: np.ndarray, cfg: Config) -> tuple[float, float, float]:
@@ -101,14 +144,12 @@ class _Episode:
     """Mutable state of one running episode."""
 
     def __init__(self, spec: EpisodeSpec, cfg: Config, record_frames: bool, needs_images: bool):
-        from jparking.sim.scene import generate_scene
+        from jparking.sim.vehicle import obstacle_rects
 
         self.spec, self.cfg = spec, cfg
-        self.scene = generate_scene(spec.scene_seed, spec.scene_type, cfg.sim)
-        if spec.start is not None:
-            start = np.asarray(spec.start, np.float64)
-        else:
-            start = np.asarray(_sample_start(self.scene, spec, cfg), np.float64)
+        self.scene, start, self.expert_path = resolve_episode(spec, cfg)
+        self.rects = obstacle_rects(self.scene)  # once: the scene does not move
+        start = np.asarray(start, np.float64)
         self.start = start
         self.car = Car(cfg.sim, start)
         self.ctl = Controller(cfg.eval, cfg.sim)
@@ -152,15 +193,14 @@ class _Episode:
         self.frames.append((self.car.time, self.car.pose, small))
 
     def step(self) -> None:
-        from jparking.sim.vehicle import collides
+        from jparking.sim.vehicle import collisions
 
         cfg, car = self.cfg, self.car
         car.step(self.ctl.step(car.odometry, car.v, car.steer, cfg.sim.dt))
         steps = int(round(car.time / cfg.sim.dt))
         if steps % max(int(round(1.0 / (TRACE_HZ * cfg.sim.dt))), 1) == 0:
             self.driven.append(car.pose)
-        x, y, yaw = car.pose
-        if collides(self.scene, x, y, yaw, cfg.sim):
+        if collisions(self.scene, car.pose[None], cfg.sim, 0.0, self.rects)[0]:
             self._end("collision", car.time)
             return
         if abs(car.v) < STOPPED_SPEED:
@@ -187,20 +227,8 @@ class _Episode:
 
     def result(self) -> EpisodeResult:
         return EpisodeResult(spec=self.spec, outcome=self.outcome, scene=self.scene.to_dict(), start=self.start,
-                             driven=np.array(self.driven), plans=self.plans, frames=self.frames)
-
-
-def _sample_start(scene, spec: EpisodeSpec, cfg: Config):
-    """sample_start with the episode's side when the simulator's sampler takes one."""
-    from jparking.sim.expert import sample_start
-
-    rng = np.random.default_rng(spec.start_seed)
-    if spec.side:
-        try:
-            return sample_start(scene, rng, cfg.sim, side=spec.side)
-        except TypeError:
-            pass
-    return sample_start(scene, rng, cfg.sim)
+                             expert_path=self.expert_path, driven=np.array(self.driven), plans=self.plans,
+                             frames=self.frames)
 
 
 def run_episodes(specs: Sequence[EpisodeSpec], planner: Planner, cfg: Config,

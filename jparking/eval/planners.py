@@ -17,6 +17,7 @@ would: images, camera matrices and the target in its own frame.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 from typing import Any, Protocol, Sequence
@@ -72,16 +73,27 @@ def world_path_to_ego(pose_xyyaw: np.ndarray, path_xyyaw: np.ndarray) -> tuple[n
     return xy, wrap_angle(path_xyyaw[:, 2] - a0)
 
 
+# The expert plans as if the steering stopped this much short of the car's limit (degrees):
+# its shortest maneuvers turn at the minimum radius it is given, and a path at the car's very
+# limit leaves the controller no steering to correct the smallest error with.
+EXPERT_STEER_RESERVE_DEG = 3.0
+
+
+def expert_sim_config(sim_cfg: SimConfig) -> SimConfig:
+    """The car as the expert plans for it: the steering limit less EXPERT_STEER_RESERVE_DEG."""
+    return dataclasses.replace(sim_cfg, max_steer_deg=sim_cfg.max_steer_deg - EXPERT_STEER_RESERVE_DEG)
+
+
 class ExpertPlanner:
     """Oracle: the simulator's reverse-in planner from the car's current world pose, re-run at
-    every re-plan. When it finds no path from where the car is, the previous plan is kept."""
+    every re-plan, with a reserve on the steering limit (`expert_sim_config`). When it finds no
+    path from where the car is, the previous plan is kept."""
 
     name = "expert"
     needs_images = False
 
     def __init__(self, sim_cfg: SimConfig, seed: int = 0):
-        self.sim_cfg = sim_cfg
-        self.rng = np.random.default_rng(seed)
+        self.sim_cfg = expert_sim_config(sim_cfg)
 
     def plan(self, observations: Sequence[Observation]) -> list[Plan | None]:
         from jparking.sim.expert import plan_reverse_in

@@ -19,7 +19,8 @@ Cascade PID: the speed loop turns the error between a speed profile and the meas
 throttle/brake (plus the profile's own deceleration as feed-forward), and the steering loop turns
 the error between δ_ref and the measured wheel angle into a steering-rate command. The speed
 profile is target_speed, limited near the path's end to √(2·STOP_DECEL·distance left) so the car
-brakes to a stop on the end point; at or past the end it brakes fully and holds.
+brakes to a stop on the end point; at or past the end it brakes fully and holds. From
+standstill it first turns the wheels to δ_ref (STEER_BEFORE_GO).
 
 Paths with cusps (direction changes read from the path's yaw against its tangent) are driven
 segment by segment, stopping at each cusp.
@@ -41,44 +42,65 @@ STOP_DECEL = 0.8
 # Resampling step of a plan before tracking (m), and the half-window of the curvature smoother.
 RESAMPLE_STEP = 0.05
 CURVATURE_SMOOTH = 5
+# Curvature feed-forward preview (m): window and how far ahead of the car it is centred.
+PREVIEW_WINDOW = 1.0
+PREVIEW_AHEAD = 0.15
 # Below this distance to a segment's end (m) a stopped car has reached it.
 END_TOLERANCE = 0.05
 # A car slower than this (m/s) counts as stopped.
 STOPPED_SPEED = 0.05
+# From standstill the car waits until its wheels are within this angle (rad) of δ_ref, as a
+# driver turns the wheel before moving off: the rate-limited steering would otherwise lag the
+# start of a curved plan.
+STEER_BEFORE_GO = math.radians(3.0)
 
 
 @dataclass(frozen=True)
 class Segment:
     """One direction's stretch of a plan, resampled: xy (K, 2) plan-frame metres, tangent (K,)
-    direction of travel (rad), curvature (K,) dθ/ds (1/m), s (K,) arc length, direction ±1."""
+    direction of travel (rad), curvature (K,) dθ/ds (1/m) and its preview average (the
+    feed-forward), s (K,) arc length, direction ±1."""
 
     xy: np.ndarray
     tangent: np.ndarray
     curvature: np.ndarray
+    preview: np.ndarray
     s: np.ndarray
     direction: int
 
 
-def _segment(xy: np.ndarray, direction: int) -> Segment:
+def _segment(xy: np.ndarray, direction: int, yaw: np.ndarray | None = None) -> Segment:
     d = np.linalg.norm(np.diff(xy, axis=0), axis=1)
     s = np.concatenate([[0.0], np.cumsum(d)])
     n = max(int(math.ceil(s[-1] / RESAMPLE_STEP)), 1) + 1
     s_new = np.linspace(0.0, s[-1], n)
     pts = np.stack([np.interp(s_new, s, xy[:, 0]), np.interp(s_new, s, xy[:, 1])], axis=1)
-    if n >= 3:
-        g = np.gradient(pts, s_new, axis=0)
+    if yaw is not None:  # the planner's headings: exact tangents (+π when reversing)
+        tangent = np.interp(s_new, s, np.unwrap(yaw)) + (0.0 if direction > 0 else math.pi)
+    elif n >= 3:
+        g = np.gradient(pts, s_new, axis=0, edge_order=2)
+        tangent = np.unwrap(np.arctan2(g[:, 1], g[:, 0]))
     else:
-        g = np.repeat((xy[-1] - xy[0])[None], n, axis=0)
-    tangent = np.unwrap(np.arctan2(g[:, 1], g[:, 0]))
-    if n >= 3:
-        kappa = np.gradient(tangent, s_new)
+        g = xy[-1] - xy[0]
+        tangent = np.full(n, math.atan2(g[1], g[0]))
+    kappa = np.gradient(tangent, s_new, edge_order=2) if n >= 3 else np.zeros(n)
+    if yaw is None and n >= 3:
         w = min(CURVATURE_SMOOTH, (n - 1) // 2)
         if w > 0:  # moving average: the finite differences of a token path are noisy
-            kernel = np.ones(2 * w + 1) / (2 * w + 1)
-            kappa = np.convolve(np.pad(kappa, w, mode="edge"), kernel, mode="valid")
-    else:
-        kappa = np.zeros(n)
-    return Segment(pts, tangent, kappa, s_new, direction)
+            kappa = np.convolve(np.pad(kappa, w, mode="edge"), np.ones(2 * w + 1) / (2 * w + 1), mode="valid")
+    return Segment(pts, tangent, kappa, _preview(kappa), s_new, direction)
+
+
+def _preview(kappa: np.ndarray) -> np.ndarray:
+    """Curvature averaged over PREVIEW_WINDOW metres centred PREVIEW_AHEAD ahead (ends padded
+    with their values): the steering is rate-limited, so it must start turning before a
+    curvature step to straddle it instead of lagging behind it."""
+    half = int(round(PREVIEW_WINDOW / 2 / RESAMPLE_STEP))
+    ahead = int(round(PREVIEW_AHEAD / RESAMPLE_STEP))
+    padded = np.pad(kappa, (half, half + ahead), mode="edge")
+    c = np.concatenate([[0.0], np.cumsum(padded)])
+    width = 2 * half + 1
+    return (c[ahead + width:] - c[ahead:-width])[:len(kappa)] / width
 
 
 def split_path(xy: np.ndarray, yaw: np.ndarray | None = None, default_direction: int = -1) -> list[Segment]:
@@ -107,7 +129,8 @@ def split_path(xy: np.ndarray, yaw: np.ndarray | None = None, default_direction:
     segments, start = [], 0
     for k in range(1, len(dirs) + 1):
         if k == len(dirs) or dirs[k] != dirs[start]:
-            segments.append(_segment(xy[start:k + 1], int(dirs[start])))
+            seg_yaw = None if yaw is None else yaw[start:k + 1]
+            segments.append(_segment(xy[start:k + 1], int(dirs[start]), seg_yaw))
             start = k
     return segments
 
@@ -212,7 +235,7 @@ class Controller:
         e = -math.sin(theta) * d[0] + math.cos(theta) * d[1]
         heading = pose[2] if seg.direction > 0 else pose[2] + math.pi
         th_e = float(wrap_angle(heading - theta))
-        kappa = float(seg.curvature[i])
+        kappa = float(seg.preview[i])
         sinc = 1.0 if abs(th_e) < 1e-6 else math.sin(th_e) / th_e
         omega_per_v = (kappa * math.cos(th_e) / max(1.0 - kappa * e, 0.2)
                        - self.ecfg.rwf_k_heading * th_e - self.ecfg.rwf_k_lateral * sinc * e)
@@ -224,6 +247,10 @@ class Controller:
 
         # --- longitudinal: stopping profile, speed PID with its feed-forward -----------------
         target = self.ecfg.target_speed
+        if abs(speed) < STOPPED_SPEED and abs(steer_ref - steer) > STEER_BEFORE_GO and remaining > 0.0:
+            self.speed_pid.reset()
+            self.last = Tracking(e, th_e, remaining, 0.0, steer_ref, False)
+            return Command(accel=-self.scfg.max_brake, gear=seg.direction, steer_rate=float(steer_rate))
         if remaining <= 0.0:
             speed_ref, accel = 0.0, -self.scfg.max_brake
             self.speed_pid.reset()

@@ -32,7 +32,7 @@ def test_straight_line_does_not_park_and_stops_outside_the_slot():
     # In the aisle beyond the target slot, heading along the aisle: reversing straight passes the
     # slot's mouth without ever turning in.
     start = (scene.target.center[0] + 5.0, 0.0, 0.0)
-    [res] = run_episodes([EpisodeSpec(0, "B", SEED, 0, start=start)], StraightLinePlanner(length=4.0), CFG)
+    [res] = run_episodes([EpisodeSpec(0, "B", 0, scene_seed=SEED, start=start)], StraightLinePlanner(length=4.0), CFG)
     assert res.outcome.outcome == "no_slot"
     assert np.linalg.norm(res.driven[-1, :2] - (start[0] - 4.0, 0.0)) < 0.1  # stopped at the line's end
     assert res.outcome.time_s < 8.0 and len(res.plans) == 1
@@ -44,8 +44,8 @@ def test_reversing_into_a_parked_neighbour_is_a_collision():
     # Nose-out in front of the occupied slot, rear bumper 1 m from its mouth.
     d = n.depth / 2 + 1.0 + CFG.sim.rear_overhang
     start = (n.center[0] + d * math.cos(n.yaw), n.center[1] + d * math.sin(n.yaw), n.yaw)
-    specs = [EpisodeSpec(0, "B", SEED, 0, start=start),
-             EpisodeSpec(1, "B", SEED, 0, start=(scene.target.center[0] + 5.0, 0.0, 0.0))]
+    specs = [EpisodeSpec(0, "B", 0, scene_seed=SEED, start=start),
+             EpisodeSpec(1, "B", 0, scene_seed=SEED, start=(scene.target.center[0] + 5.0, 0.0, 0.0))]
     res = run_episodes(specs, StraightLinePlanner(length=4.0), CFG)  # two episodes in lockstep
     assert [r.outcome.outcome for r in res] == ["collision", "no_slot"]
     assert 1.0 < res[0].outcome.time_s < 4.0
@@ -61,8 +61,31 @@ def test_episodes_are_held_out_and_cycle_scenes_and_sides():
     specs = make_episodes(CFG, 6, ("A", "B", "C"))
     assert [s.scene_type for s in specs] == list("ABCABC")
     assert [s.side for s in specs] == [1, 1, 1, -1, -1, -1]
-    assert specs[0].scene_seed == CFG.eval.seed
-    with pytest.raises(ValueError, match="overlap"):
-        make_episodes(CFG, 3, ("A",), seed=CFG.sim.seed)
+    assert all(s.seed == CFG.eval.seed for s in specs)
     with pytest.raises(ValueError, match="scenes"):
         make_episodes(CFG, 3, ("D",))
+
+
+def test_expert_parks_at_least_98_percent_of_51_episodes():
+    """The oracle through the car and the controller: proves car, controller and success test."""
+    specs = make_episodes(CFG, 51, ("A", "B", "C"))
+    t0 = time.perf_counter()
+    results = run_episodes(specs, ExpertPlanner(CFG.sim), CFG)
+    wall = time.perf_counter() - t0
+    m = closed_loop_metrics([r.outcome for r in results])
+    failures = [(r.spec.index, r.outcome.outcome) for r in results if r.outcome.outcome != "success"]
+    assert m["psr"] >= 98.0, failures
+    assert m["ape_m"] < 0.1 and m["aoe_deg"] < 2.0 and m["aps"] > 90.0
+    for scene in "ABC":  # both sides of the slot, every scene type
+        assert {r.spec.side for r in results if r.spec.scene_type == scene} == {1, -1}
+    print(f"expert: {len(specs)} episodes in {wall:.1f} s, PSR {m['psr']:.1f}%")
+
+
+def test_worker_pool_gives_the_same_outcomes_as_one_process():
+    from jparking.eval.evaluate import run_closed_loop
+
+    specs = make_episodes(CFG, 4, ("B", "C"), seed=CFG.eval.seed + 7)
+    one = run_closed_loop(CFG, "expert", None, specs, workers=1, gif_episodes=0, progress=False)
+    two = run_closed_loop(CFG, "expert", None, specs, workers=2, gif_episodes=0, progress=False)
+    assert [r.spec.index for r in two] == [0, 1, 2, 3]
+    assert [r.outcome for r in one] == [r.outcome for r in two]

@@ -1,0 +1,86 @@
+"""Closed-loop (and open-loop) evaluation of a trained run or of the expert.
+
+    python evaluate.py --workdir runs/NAME --out runs/NAME/eval
+    python evaluate.py --workdir runs/NAME --checkpoint latest --episodes 60 --scenes A,B --open-loop --out DIR
+    python evaluate.py --planner expert --episodes 30 --out runs/eval_expert   # no run needed
+
+Writes report.json, report.md, bev_<outcome>.png and episodes.gif into --out (docs/metrics.md
+defines every number). All the work is `jparking.eval.run_evaluation`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from jparking.config import ConfigError, load_config
+
+DEFAULT_WORLDS = ("configs/quickstart.yaml", "configs/tiny.yaml")
+
+
+def parse_args(argv=None) -> argparse.Namespace:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--workdir", help="run directory of train.py (needed for --planner model)")
+    p.add_argument("--checkpoint", default="best", help="best, latest or a checkpoint step directory")
+    p.add_argument("--planner", default="model", choices=("model", "expert"))
+    p.add_argument("--episodes", type=int, help="closed-loop episodes (default: eval.episodes)")
+    p.add_argument("--scenes", help="comma-separated scene types, e.g. A,B,C (default: sim.scenes)")
+    p.add_argument("--seed", type=int, help="seed of the first held-out world (default: eval.seed)")
+    p.add_argument("--open-loop", action="store_true", help="also L2/Hausdorff/Fourier on the validation split")
+    p.add_argument("--config", help="YAML config: the world for --planner expert (default: "
+                   + " if it exists, else ".join(DEFAULT_WORLDS) + "); for a model it must match the run")
+    p.add_argument("--workers", type=int, help="episode processes (default: eval.workers)")
+    p.add_argument("--timeout", type=float, help="episode time-out in seconds (default: eval.timeout_s)")
+    p.add_argument("--gif-episodes", type=int, default=2, help="episodes animated in episodes.gif (0: none)")
+    p.add_argument("--no-progress", action="store_true")
+    p.add_argument("--out", help="output directory (default: <workdir>/eval)")
+    return p.parse_args(argv)
+
+
+def main(argv=None) -> int:
+    args = parse_args(argv)
+    try:
+        return _main(args)
+    except (FileNotFoundError, ValueError, ConfigError) as e:
+        print(f"evaluate.py: error: {e}", file=sys.stderr)
+        return 2
+
+
+def _main(args) -> int:
+    from jparking.eval import run_evaluation
+
+    variables, data_dir = None, None
+    if args.planner == "model":
+        if not args.workdir:
+            raise ValueError("--planner model needs --workdir (a train.py run directory)")
+        from jparking.train.checkpoint import load_for_inference
+        cfg = load_config(args.config) if args.config else None
+        cfg, variables = load_for_inference(args.workdir, args.checkpoint, cfg=cfg)
+        data_dir = cfg.data.data_dir or str(Path(args.workdir) / "data")
+    else:
+        path = args.config or next((p for p in DEFAULT_WORLDS if Path(p).is_file()), None)
+        cfg = load_config(path)
+    if args.timeout is not None:
+        import dataclasses
+        cfg = cfg.replace(eval=dataclasses.replace(cfg.eval, timeout_s=args.timeout))
+    out = args.out or (str(Path(args.workdir) / "eval") if args.workdir else None)
+    if out is None:
+        raise ValueError("--out is needed without --workdir")
+    scenes = tuple(s.strip() for s in args.scenes.split(",") if s.strip()) if args.scenes else None
+    report = run_evaluation(cfg, args.planner, variables, out, args.episodes, scenes, args.seed,
+                            workers=args.workers, open_loop=args.open_loop, data_dir=data_dir,
+                            checkpoint=args.checkpoint if args.planner == "model" else None,
+                            gif_episodes=args.gif_episodes, progress=not args.no_progress,
+                            meta={"config": args.config or (f"{args.workdir}/config.yaml" if args.workdir else path)})
+    o = report["overall"]
+    fmt = lambda v, d=1: "–" if v is None else f"{v:.{d}f}"
+    print(f"{o['episodes']} episodes: PSR {fmt(o['psr'])}%  NSR {fmt(o['nsr'])}%  PVR {fmt(o['pvr'])}%  "
+          f"collision {fmt(o['collision_rate'])}%  time-out {fmt(o['timeout_rate'])}%  "
+          f"APE {fmt(o['ape_m'], 3)} m  AOE {fmt(o['aoe_deg'], 2)}°  APT {fmt(o['apt_s'])} s  APS {fmt(o['aps'])}")
+    print(f"report: {Path(out) / 'report.md'}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

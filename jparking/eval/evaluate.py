@@ -1,0 +1,132 @@
+"""`run_evaluation`: closed-loop episodes in parallel, optional open-loop metrics, the report.
+
+    from jparking.eval import run_evaluation
+    report = run_evaluation(cfg, "expert", None, "runs/eval_expert", episodes=30)
+
+Episodes are split into chunks; with `workers` > 1 a 'spawn' process pool runs the chunks, each
+worker building its planner once (the model's jitted plan compiles once per worker); with one
+worker they run in this process. Within a chunk the episodes run in lockstep so the model plans
+them in one batch.
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+import sys
+import time
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+
+from jparking.config import Config
+from jparking.eval.closed_loop import EpisodeResult, EpisodeSpec, make_episodes, run_episodes
+from jparking.eval.metrics import mean_metrics, open_loop_metrics
+from jparking.eval.planners import ModelPlanner, make_planner
+from jparking.eval.report import build_report, write_report
+
+# Episodes per chunk (and per planner batch) for the model, and for the expert (which plans one
+# episode at a time anyway; small chunks keep the progress bar moving).
+MODEL_CHUNK = 8
+EXPERT_CHUNK = 2
+
+_WORKER: dict = {}
+
+
+def _init_worker(cfg: Config, kind: str, variables, batch: int, seed: int, frame_indices: frozenset) -> None:
+    _WORKER.update(cfg=cfg, planner=make_planner(kind, cfg, variables, batch, seed), frames=frame_indices)
+
+
+def _run_chunk(specs: Sequence[EpisodeSpec]) -> list[EpisodeResult]:
+    frames = _WORKER["frames"]
+    return run_episodes(specs, _WORKER["planner"], _WORKER["cfg"], record_frames=lambda s: s.index in frames)
+
+
+def run_closed_loop(cfg: Config, planner_kind: str, variables, specs: Sequence[EpisodeSpec], *,
+                    workers: int = 1, gif_episodes: int = 2, progress: bool = True) -> list[EpisodeResult]:
+    """Run `specs` and return their results in order, with frames for the first `gif_episodes`."""
+    chunk = MODEL_CHUNK if planner_kind == "model" else EXPERT_CHUNK
+    chunk = max(min(chunk, -(-len(specs) // max(workers, 1))), 1)
+    chunks = [list(specs[i:i + chunk]) for i in range(0, len(specs), chunk)]
+    frame_indices = frozenset(s.index for s in specs[:gif_episodes])
+    seed = cfg.eval.seed
+    bar = None
+    if progress:
+        from tqdm import tqdm
+        bar = tqdm(total=len(specs), desc=f"episodes ({planner_kind})", unit="ep", file=sys.stderr)
+    results: list[EpisodeResult] = []
+    try:
+        if workers <= 1 or len(chunks) == 1:
+            _init_worker(cfg, planner_kind, variables, chunk, seed, frame_indices)
+            for c in chunks:
+                results.extend(_run_chunk(c))
+                if bar is not None:
+                    bar.update(len(c))
+        else:
+            if variables is not None:  # ship host arrays, not device buffers, to the workers
+                import jax
+                variables = jax.device_get(variables)
+            ctx = multiprocessing.get_context("spawn")
+            with ctx.Pool(min(workers, len(chunks)), initializer=_init_worker,
+                          initargs=(cfg, planner_kind, variables, chunk, seed, frame_indices)) as pool:
+                for got in pool.imap_unordered(_run_chunk, chunks):
+                    results.extend(got)
+                    if bar is not None:
+                        bar.update(len(got))
+    finally:
+        if bar is not None:
+            bar.close()
+    results.sort(key=lambda r: r.spec.index)
+    return results
+
+
+def open_loop_evaluation(cfg: Config, planner: ModelPlanner, data_dir: str | Path, batch_size: int = 8,
+                         max_samples: int = 0) -> dict:
+    """Mean L2 / Hausdorff / Fourier (SPEC §6) of the model's de-tokenized points against the
+    ground truth over the validation split of `data_dir` (the first `max_samples`; 0 = all)."""
+    from jparking.data.pipeline import eval_batches
+    from jparking.data.reader import scan_split
+
+    samples, _ = scan_split(data_dir, "val", cfg.data)
+    if max_samples:
+        samples = samples[:max_samples]
+    rows = {"l2": [], "hausdorff": [], "fourier": []}
+    for batch in eval_batches(samples, cfg.data, batch_size):
+        res = planner.plan_arrays(batch["images"], batch["target"], batch["intrinsics"], batch["extrinsics"])
+        m = open_loop_metrics(res["raw_points"], res["num_valid"], batch["points"], batch["num_points"])
+        for k in rows:
+            rows[k].append(m[k][batch["mask"]])
+    out = mean_metrics({k: np.concatenate(v) for k, v in rows.items()})
+    out["samples"] = len(samples)
+    return out
+
+
+def run_evaluation(cfg: Config, planner_kind: str, variables, out_dir: str | Path, episodes: int | None = None,
+                   scenes: Sequence[str] | None = None, seed: int | None = None, *, workers: int | None = None,
+                   open_loop: bool = False, data_dir: str | Path | None = None, checkpoint: str | None = None,
+                   gif_episodes: int = 2, progress: bool = True, meta: dict | None = None) -> dict:
+    """Evaluate a planner ("model" with `variables`, or "expert") in closed loop on held-out
+    episodes (EvalConfig.episodes / seed unless given), optionally in open loop on the
+    validation split under `data_dir`, and write the report into `out_dir`. Returns the report
+    dict (jparking.eval.report)."""
+    specs = make_episodes(cfg, episodes, scenes, seed)
+    workers = cfg.eval.workers if workers is None else workers
+    t0 = time.perf_counter()
+    results = run_closed_loop(cfg, planner_kind, variables, specs, workers=workers, gif_episodes=gif_episodes,
+                              progress=progress)
+    wall = time.perf_counter() - t0
+    ol = None
+    if open_loop:
+        if planner_kind != "model":
+            raise ValueError("--open-loop scores the model's predictions; it needs --planner model")
+        if not data_dir:
+            raise ValueError("--open-loop needs the dataset (data.data_dir or <workdir>/data)")
+        ol = open_loop_evaluation(cfg, ModelPlanner(cfg, variables, MODEL_CHUNK), data_dir)
+    info = {"planner": planner_kind, "checkpoint": checkpoint, "seed": specs[0].seed,
+            "episodes": len(specs), "scenes": ",".join(sorted({s.scene_type for s in specs})),
+            "timeout_s": cfg.eval.timeout_s, "workers": workers, "wall_s": round(wall, 2),
+            "episodes_per_min": round(60.0 * len(specs) / wall, 2) if wall > 0 else None}
+    info.update(meta or {})
+    report = build_report(results, cfg, info, ol)
+    write_report(report, results, cfg, out_dir, gif=gif_episodes > 0)
+    return report

@@ -1,0 +1,222 @@
+"""Evaluation report: report.json, report.md (the paper's Table I, and Table II with open-loop
+metrics), one BEV plot per outcome class and a GIF of a few episodes.
+
+report.json:
+    {"meta": {...planner, checkpoint, seed, config...},
+     "overall": {psr, nsr, pvr, collision_rate, timeout_rate, ape_m, aoe_deg, apt_s, aps, episodes},
+     "scenes": {"A": {...same keys...}, ...},
+     "open_loop": {"l2", "hausdorff", "fourier", "samples"}          (with --open-loop)
+     "episodes": [{index, scene, scene_seed, outcome, time_s, lateral_m, longitudinal_m, yaw_deg}]}
+Rates are percentages; NaN (no success to average) is written as null.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+
+from jparking.config import Config
+from jparking.eval.closed_loop import EpisodeResult
+from jparking.eval.metrics import OUTCOMES, metrics_by_scene
+
+COLUMNS = (("psr", "PSR (%)", 1), ("nsr", "NSR (%)", 1), ("pvr", "PVR (%)", 1),
+           ("collision_rate", "Collision (%)", 1), ("timeout_rate", "Time-out (%)", 1),
+           ("ape_m", "APE (m)", 3), ("aoe_deg", "AOE (°)", 2), ("apt_s", "APT (s)", 1),
+           ("aps", "APS", 1), ("episodes", "Episodes", 0))
+
+
+def _clean(x):
+    """NaN/inf -> None and numpy scalars -> Python, recursively (strict JSON)."""
+    if isinstance(x, dict):
+        return {k: _clean(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_clean(v) for v in x]
+    if isinstance(x, (np.floating, float)):
+        return float(x) if math.isfinite(x) else None
+    if isinstance(x, np.integer):
+        return int(x)
+    return x
+
+
+def build_report(results: Sequence[EpisodeResult], cfg: Config, meta: dict,
+                 open_loop: dict | None = None) -> dict:
+    """The report dict (module docstring) from episode results."""
+    e = cfg.eval
+    groups = metrics_by_scene([r.outcome for r in results], max_lateral=e.max_lateral_error,
+                              max_longitudinal=e.max_longitudinal_error, max_yaw_deg=e.max_yaw_error_deg)
+    overall = groups.pop("overall")
+    report = {"meta": meta, "overall": overall, "scenes": groups}
+    if open_loop is not None:
+        report["open_loop"] = open_loop
+    report["episodes"] = [{"index": r.spec.index, "scene_seed": r.scene["seed"], **r.outcome.to_dict()}
+                          for r in results]
+    return _clean(report)
+
+
+def _fmt(value, digits: int) -> str:
+    if value is None:
+        return "–"
+    return f"{value:.{digits}f}" if digits else f"{int(value)}"
+
+
+def markdown(report: dict) -> str:
+    """report.md: Table I by scene (and Table II-style open-loop metrics when present)."""
+    meta = report["meta"]
+    lines = [f"# Closed-loop evaluation: {meta.get('planner', '?')} planner", ""]
+    for key in ("checkpoint", "config", "seed", "episodes", "scenes", "timeout_s"):
+        if key in meta:
+            lines.append(f"- {key}: {meta[key]}")
+    lines += ["", "## Table I: closed loop by scene", "",
+              "| Scene | " + " | ".join(c[1] for c in COLUMNS) + " |",
+              "|---|" + "---:|" * len(COLUMNS)]
+    rows = [(s, m) for s, m in report["scenes"].items()] + [("Avg", report["overall"])]
+    for name, m in rows:
+        cells = [_fmt(m.get(k), d) for k, _, d in COLUMNS]
+        lines.append(f"| {'**Avg**' if name == 'Avg' else name} | " + " | ".join(cells) + " |")
+    lines += ["", "PSR success, NSR stopped outside the target slot, PVR stopped in the slot beyond a "
+              "tolerance; APE/AOE/APT over successes; APS 0–100 (docs/metrics.md).", ""]
+    if "open_loop" in report:
+        ol = report["open_loop"]
+        lines += ["## Table II: open loop on the validation split", "",
+                  "| Method | L2 (m) | Hausdorff (m) | Fourier | Samples |", "|---|---:|---:|---:|---:|",
+                  f"| {meta.get('planner', 'model')} | {_fmt(ol.get('l2'), 3)} | {_fmt(ol.get('hausdorff'), 3)} "
+                  f"| {_fmt(ol.get('fourier'), 2)} | {_fmt(ol.get('samples'), 0)} |", ""]
+    return "\n".join(lines) + "\n"
+
+
+# ----------------------------------------------------------------------------------------------
+# Plots
+# ----------------------------------------------------------------------------------------------
+
+
+def _box_corners(center, yaw: float, length: float, width: float) -> np.ndarray:
+    c, s = math.cos(yaw), math.sin(yaw)
+    local = np.array([[1, 1], [-1, 1], [-1, -1], [1, -1]]) * (length / 2, width / 2)
+    return local @ np.array([[c, s], [-s, c]]) + np.asarray(center)[:2]
+
+
+def draw_bev(ax, result: EpisodeResult, cfg: Config, expert_path: np.ndarray | None = None,
+             upto: float | None = None, car_pose: np.ndarray | None = None, legend: bool = True) -> None:
+    """Bird's-eye view of an episode on a matplotlib axis: slots (target in green), obstacles,
+    the expert's path from the start, the plans, the driven path and the car. `upto` limits
+    plans and the driven path to that time (animation frames)."""
+    from matplotlib.patches import Polygon
+
+    from jparking.sim.scene import Scene
+    from jparking.sim.vehicle import footprint
+
+    scene = Scene.from_dict(result.scene)
+    for slot in scene.slots:
+        ax.add_patch(Polygon(np.asarray(slot.corners), closed=True, fill=False, ec="0.6", lw=0.8))
+    ax.add_patch(Polygon(np.asarray(scene.target.corners), closed=True, fc=(0.2, 0.8, 0.2, 0.25),
+                         ec="green", lw=1.5, label="target slot"))
+    for box in scene.obstacles:
+        ax.add_patch(Polygon(_box_corners(box.center, box.yaw, box.length, box.width), closed=True,
+                             fc="0.35", ec="0.1", lw=0.5))
+    if expert_path is not None and len(expert_path):
+        ax.plot(expert_path[:, 0], expert_path[:, 1], "--", color="tab:green", lw=1.2, label="expert")
+    plans = [p for t, p in result.plans if upto is None or t <= upto + 1e-9]
+    for k, p in enumerate(plans):
+        last = k == len(plans) - 1
+        ax.plot(p[:, 0], p[:, 1], "-", color="tab:orange", lw=1.5 if last else 0.6, alpha=1.0 if last else 0.35,
+                label="planned" if last else None)
+    driven = result.driven
+    if upto is not None:
+        n = max(int(round(upto * 10.0)) + 1, 1)  # the trace is at TRACE_HZ = 10
+        driven = driven[:n]
+    ax.plot(driven[:, 0], driven[:, 1], "-", color="tab:blue", lw=1.8, label="driven")
+    pose = driven[-1] if car_pose is None else car_pose
+    ax.add_patch(Polygon(np.asarray(footprint(pose[0], pose[1], pose[2], cfg.sim)), closed=True, fill=False,
+                         ec="tab:blue", lw=1.2))
+    ax.add_patch(Polygon(np.asarray(footprint(*result.start, cfg.sim)), closed=True, fill=False,
+                         ec="tab:blue", ls=":", lw=0.8))
+    pts = np.concatenate([driven[:, :2], np.asarray(scene.target.corners)] + [p for _, p in result.plans[:1]])
+    lo, hi = pts.min(0) - 4.0, pts.max(0) + 4.0
+    span = max(hi - lo) / 2
+    mid = (lo + hi) / 2
+    ax.set_xlim(mid[0] - span, mid[0] + span)
+    ax.set_ylim(mid[1] - span, mid[1] + span)
+    ax.set_aspect("equal")
+    ax.tick_params(labelsize=6)
+    if legend:
+        ax.legend(loc="upper right", fontsize=6)
+
+
+def plot_outcomes(results: Sequence[EpisodeResult], cfg: Config, out_dir: Path) -> list[Path]:
+    """bev_<outcome>.png for the first episode of each outcome class present."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    paths = []
+    for cls in OUTCOMES:
+        r = next((r for r in results if r.outcome.outcome == cls), None)
+        if r is None:
+            continue
+        fig, ax = plt.subplots(figsize=(6, 6), dpi=110)
+        draw_bev(ax, r, cfg, r.expert_path)
+        o = r.outcome
+        ax.set_title(f"{cls}: episode {r.spec.index}, scene {o.scene}, t={o.time_s:.1f} s\n"
+                     f"lat {o.lateral_m:+.2f} m, lon {o.longitudinal_m:+.2f} m, yaw {o.yaw_deg:+.1f}°", fontsize=8)
+        path = out_dir / f"bev_{cls}.png"
+        fig.tight_layout()
+        fig.savefig(path)
+        plt.close(fig)
+        paths.append(path)
+    return paths
+
+
+def write_gif(results: Sequence[EpisodeResult], cfg: Config, path: Path, fps: float = 4.0) -> Path | None:
+    """An animation of the episodes with recorded frames: the four cameras (front, left /
+    right, rear) beside the BEV at that moment."""
+    import cv2
+    import imageio.v2 as imageio
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    with_frames = [r for r in results if r.frames]
+    if not with_frames:
+        return None
+    out = []
+    for r in with_frames:
+        for t, pose, images in r.frames:
+            h, w = images.shape[1:3]
+            images = images.copy()
+            for im, name in zip(images, ("front", "left", "right", "rear")):
+                cv2.putText(im, name, (4, 14), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (255, 255, 0), 1, cv2.LINE_AA)
+            grid = np.concatenate([np.concatenate([images[0], images[1]], 1),
+                                   np.concatenate([images[2], images[3]], 1)], 0)  # (2h, 2w, 3)
+            fig = plt.figure(figsize=(2 * h / 100, 2 * h / 100), dpi=100)
+            ax = fig.add_axes((0.08, 0.06, 0.9, 0.86))
+            draw_bev(ax, r, cfg, r.expert_path, upto=t, car_pose=pose, legend=False)
+            ax.set_title(f"ep {r.spec.index} ({r.outcome.scene}) t={t:4.1f}s → {r.outcome.outcome}", fontsize=6)
+            fig.canvas.draw()
+            bev = np.asarray(fig.canvas.buffer_rgba())[..., :3]
+            plt.close(fig)
+            if bev.shape[0] != grid.shape[0]:
+                bev = cv2.resize(bev, (int(bev.shape[1] * grid.shape[0] / bev.shape[0]), grid.shape[0]))
+            out.append(np.concatenate([grid, bev], 1))
+    imageio.mimsave(path, out, duration=1.0 / fps, loop=0)
+    return path
+
+
+def write_report(report: dict, results: Sequence[EpisodeResult], cfg: Config, out_dir: str | Path,
+                 gif: bool = True) -> dict[str, Path]:
+    """Write report.json, report.md, bev_<outcome>.png and episodes.gif into out_dir."""
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    files = {"json": out_dir / "report.json", "md": out_dir / "report.md"}
+    files["json"].write_text(json.dumps(report, indent=2, allow_nan=False) + "\n")
+    files["md"].write_text(markdown(report))
+    for p in plot_outcomes(results, cfg, out_dir):
+        files[p.stem] = p
+    if gif:
+        g = write_gif(results, cfg, out_dir / "episodes.gif")
+        if g is not None:
+            files["gif"] = g
+    return files

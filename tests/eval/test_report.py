@@ -1,0 +1,105 @@
+"""evaluate.py end to end on the tiny config: report files, and clear errors for bad runs."""
+
+import json
+import math
+from pathlib import Path
+
+import jax
+import numpy as np
+import pytest
+import yaml
+
+import evaluate
+from jparking.config import load_config
+from jparking.eval.closed_loop import EpisodeSpec, run_episodes
+from jparking.eval.planners import StraightLinePlanner
+from jparking.eval.report import build_report, markdown, write_report
+from jparking.sim.scene import generate_scene
+
+TINY = "configs/tiny.yaml"
+KEYS = {"psr", "nsr", "pvr", "collision_rate", "timeout_rate", "ape_m", "aoe_deg", "apt_s", "aps", "episodes"}
+
+
+@pytest.fixture(scope="module")
+def run_dir(tmp_path_factory):
+    """A run directory as train.py leaves it: config.yaml and one (random-init) checkpoint."""
+    from jparking.models import init_variables
+    from jparking.train.checkpoint import RunCheckpoints
+
+    wd = tmp_path_factory.mktemp("run")
+    cfg = load_config(TINY)
+    (wd / "config.yaml").write_text(yaml.safe_dump(cfg.to_dict()))
+    ck = RunCheckpoints(wd)
+    ck.save_latest(1, init_variables(cfg, jax.random.key(0)), {"step": np.int32(1)}, {"epoch": 0, "step": 1})
+    ck.wait()
+    ck.close()
+    return wd
+
+
+def _check_report(out: Path, episodes: int):
+    rep = json.loads((out / "report.json").read_text())  # strict JSON: NaN written as null
+    assert KEYS <= set(rep["overall"]) and rep["overall"]["episodes"] == episodes
+    for scene in rep["scenes"].values():
+        assert KEYS <= set(scene)
+    assert len(rep["episodes"]) == episodes
+    md = (out / "report.md").read_text()
+    assert "Table I" in md and "| **Avg** |" in md
+    assert list(out.glob("bev_*.png"))
+    return rep
+
+
+def test_report_files_from_hand_run_episodes(tmp_path):
+    cfg = load_config(TINY)
+    scene = generate_scene(cfg.eval.seed, "A", cfg.sim)
+    specs = [EpisodeSpec(0, "A", 0, scene_seed=cfg.eval.seed, start=(scene.target.center[0] + 5.0, 0.0, 0.0))]
+    results = run_episodes(specs, StraightLinePlanner(length=2.0), cfg, record_frames=lambda s: True)
+    rep = build_report(results, cfg, {"planner": "straight"})
+    files = write_report(rep, results, cfg, tmp_path)
+    _check_report(tmp_path, 1)
+    assert (tmp_path / "bev_no_slot.png").is_file() and files["gif"].stat().st_size > 0
+    assert rep["overall"]["ape_m"] is None and rep["overall"]["nsr"] == 100.0
+    assert "no_slot" in json.dumps(rep["episodes"])
+    assert markdown(rep).count("\n| ") >= 3
+
+
+@pytest.mark.slow  # initialising and compiling even the tiny network takes a minute or more on 2 cores
+def test_evaluate_model_run_writes_the_report(run_dir, tmp_path):
+    out = tmp_path / "eval"
+    rc = evaluate.main(["--workdir", str(run_dir), "--checkpoint", "latest", "--episodes", "2", "--scenes", "A,B",
+                        "--timeout", "2", "--workers", "1", "--gif-episodes", "1", "--no-progress",
+                        "--out", str(out)])
+    assert rc == 0
+    rep = _check_report(out, 2)
+    assert set(rep["scenes"]) == {"A", "B"} and rep["meta"]["planner"] == "model"
+    assert (out / "episodes.gif").is_file()
+
+
+def test_bad_checkpoint_path_is_a_clear_error(tmp_path, capsys):
+    wd = tmp_path / "run"
+    wd.mkdir()
+    (wd / "config.yaml").write_text(yaml.safe_dump(load_config(TINY).to_dict()))
+    rc = evaluate.main(["--workdir", str(wd), "--checkpoint", str(tmp_path / "nope"), "--out", str(tmp_path)])
+    assert rc == 2
+    assert "not a checkpoint step directory" in capsys.readouterr().err
+    rc = evaluate.main(["--workdir", str(wd), "--out", str(tmp_path)])  # best: none saved
+    assert rc == 2
+    assert "no checkpoints" in capsys.readouterr().err
+    rc = evaluate.main(["--workdir", str(tmp_path / "no_run"), "--out", str(tmp_path)])
+    assert rc == 2
+    assert "config.yaml" in capsys.readouterr().err
+
+
+@pytest.mark.slow  # needs a saved checkpoint of the tiny network
+def test_config_checkpoint_mismatch_is_a_clear_error(run_dir, tmp_path, capsys):
+    cfg = load_config(TINY, overrides=["model.tf_de_layers=2"])
+    other = tmp_path / "other.yaml"
+    other.write_text(yaml.safe_dump(cfg.to_dict()))
+    rc = evaluate.main(["--workdir", str(run_dir), "--checkpoint", "latest", "--config", str(other),
+                        "--out", str(tmp_path)])
+    assert rc == 2
+    assert "does not match" in capsys.readouterr().err
+
+
+def test_model_planner_needs_a_workdir(tmp_path, capsys):
+    assert evaluate.main(["--out", str(tmp_path)]) == 2
+    assert "--workdir" in capsys.readouterr().err
