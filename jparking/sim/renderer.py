@@ -43,6 +43,7 @@ CULL_RANGE = 60.0  # boxes farther than this from the ego are not drawn (buildin
 
 # Box faces as corner indices (corners 0-3 bottom counter-clockwise, 4-7 top): bottom, top, sides.
 FACES = np.array([[0, 3, 2, 1], [4, 5, 6, 7], [0, 1, 5, 4], [1, 2, 6, 5], [2, 3, 7, 6], [3, 0, 4, 7]])
+FACES_L = FACES.tolist()
 EDGES = np.array([[0, 1], [1, 2], [2, 3], [3, 0], [4, 5], [5, 6], [6, 7], [7, 4], [0, 4], [1, 5], [2, 6], [3, 7]])
 
 
@@ -51,8 +52,7 @@ class Renderer:
     the reference rig) at `render_size` (width, height) from any ego pose in `scene`."""
 
     def __init__(self, scene: Scene, camera_config: dict | None = None, render_size=(480, 270),
-                 texture_res: float = 0.025, levels: int = 5, draw_ego: bool = True,
-                 ego_size: tuple[float, float, float] = (4.7, 1.9, 1.0)):
+                 texture_res: float = 0.025, levels: int = 5):
         self.scene = scene
         self.cam_cfg = camera_config or geometry.REFERENCE_CAMERA_CONFIG
         self.W, self.H = int(render_size[0]), int(render_size[1])
@@ -73,7 +73,6 @@ class Renderer:
 
         # boxes: corners, face normals and shaded face colours (static)
         self.boxes = list(scene.obstacles)
-        self.ego_boxes = _ego_boxes(ego_size, rng) if draw_ego else []
         self._box_arrays()
 
         # per camera: rays, plane hits, pixel groups
@@ -153,11 +152,10 @@ class Renderer:
         return np.clip(col * 255, 0, 255).astype(np.uint8)
 
     def _box_arrays(self):
-        boxes = self.boxes + self.ego_boxes
+        boxes = self.boxes
         n = len(boxes)
-        self.n_scene_boxes = len(self.boxes)
         verts = np.stack([b.vertices for b in boxes]) if n else np.zeros((0, 8, 3))
-        self.box_verts = verts  # (n, 8, 3) world (ego boxes: ego frame)
+        self.box_verts = verts  # (n, 8, 3) world
         ctr = verts.mean(1)
         fc = verts[:, FACES].mean(2)  # (n, 6, 3) face centres
         a = verts[:, FACES[:, 1]] - verts[:, FACES[:, 0]]
@@ -169,6 +167,7 @@ class Renderer:
         self.face_centres, self.face_normals = fc, nrm
         self.box_zrange = np.stack([verts[:, 0, 2], verts[:, 4, 2]], -1) if n else np.zeros((0, 2))
         self.face_colors = self._shade(boxes, nrm)
+        self.face_color_lists = [[tuple(int(c) for c in col) for col in box] for box in self.face_colors]
 
         # objects: a group's boxes, or a box alone; their footprints are disjoint (scene.py)
         groups: dict[int, list[int]] = {}
@@ -189,10 +188,21 @@ class Renderer:
         self.obj_xy = foot.mean(1) if m else np.zeros((0, 2))
         self.obj_radius = np.linalg.norm(foot - self.obj_xy[:, None], axis=-1).max(1) if m else np.zeros(0)
         self.obj_far = np.array([self.boxes[o[0]].kind == "building" for o in objects], bool)
-        self.obj_of_box = np.zeros(self.n_scene_boxes, np.int64)
+        self.obj_of_box = np.zeros(n, np.int64)
         for i, o in enumerate(objects):
             self.obj_of_box[o] = i
         self.sep = _separating_lines(foot)  # (m, m, 3)
+        # a stack (a car) is drawn box by box from the farthest from each camera's height
+        # to the nearest (cameras stay at their height: the ego never rolls or pitches)
+        self.stack_order = []
+        for i in range(4):
+            zc = self.cam2veh[i][2, 3]
+            orders = []
+            for o in objects:
+                zr = self.box_zrange[o]
+                gap = np.maximum(zr[:, 0] - zc, zc - zr[:, 1]).clip(0)
+                orders.append([o[t] for t in np.argsort(-gap, kind="stable")])
+            self.stack_order.append(orders)
 
     def _shade(self, boxes, nrm) -> np.ndarray:
         """(n, 6, 3) uint8 flat colour per face: ambient + a main and a fill light, Lambert."""
@@ -220,9 +230,12 @@ class Renderer:
         ego = geometry.pose_to_matrix(x, y, 0.0, 0.0, yaw, 0.0)
         c, s = math.cos(yaw), math.sin(yaw)
         x0, _, y0, _ = self.scene.bounds
-        # boxes near enough to be drawn (buildings always), in world coordinates
+        # objects near enough to be drawn (buildings always) and their boxes
         d = np.linalg.norm(self.obj_xy - (x, y), axis=1) - self.obj_radius
-        objs = np.flatnonzero((d < CULL_RANGE) | self.obj_far)
+        near = (d < CULL_RANGE) | self.obj_far
+        box_sel = np.flatnonzero(near[self.obj_of_box]) if self.obj_of_box.size else np.zeros(0, np.int64)
+        pos = np.full(self.obj_of_box.size, -1, np.int64)
+        pos[box_sel] = np.arange(box_sel.size)
         for i, cam in enumerate(self.cams):
             buf = cam["buf"]
             for p, lv, r0, r1, coords in cam["entries"]:
@@ -233,31 +246,20 @@ class Renderer:
                 cv2.remap(pyr[lv], m1, m2, cv2.INTER_LINEAR, dst=buf[r0:r1],
                           borderMode=cv2.BORDER_CONSTANT, borderValue=self.far_color)
             img = cv2.remap(buf, cam["unpack"], None, cv2.INTER_NEAREST)
-            self._draw_boxes(i, ego, objs, img)
+            if box_sel.size:
+                self._draw_boxes(i, ego, box_sel, pos, img)
             out[i] = img
         return out
 
-    def _draw_boxes(self, i: int, ego: np.ndarray, objs: np.ndarray, img: np.ndarray):
-        """Paint the boxes of objects `objs` (then the ego's own body) into camera i's image,
-        farthest first, in an order that is exact for objects with disjoint footprints."""
+    def _draw_boxes(self, i: int, ego: np.ndarray, box_sel: np.ndarray, pos: np.ndarray, img: np.ndarray):
+        """Paint boxes `box_sel` into camera i's image, farthest object first, in an order that
+        is exact for objects with disjoint footprints; `pos` maps a box to its row in box_sel."""
         cam_w = ego @ self.cam2veh[i]
         w2o = geometry.EGO_TO_OPTICAL @ np.linalg.inv(cam_w)  # world -> optical
         rot, tr = w2o[:3, :3], w2o[:3, 3]
         cam_xyz = cam_w[:3, 3]
-        boxes = np.concatenate([np.concatenate([self.objects[o] for o in objs]).astype(np.int64) if objs.size else
-                                np.zeros(0, np.int64), np.arange(self.n_scene_boxes, self.box_verts.shape[0])])
-        if boxes.size == 0:
-            return
-        ego_part = boxes >= self.n_scene_boxes
-        verts = self.box_verts[boxes]
-        fc = self.face_centres[boxes]
-        nrm = self.face_normals[boxes]
-        if ego_part.any():  # the ego's own boxes are given in the ego frame
-            verts[ego_part] = verts[ego_part] @ ego[:3, :3].T + ego[:3, 3]
-            fc[ego_part] = fc[ego_part] @ ego[:3, :3].T + ego[:3, 3]
-            nrm[ego_part] = nrm[ego_part] @ ego[:3, :3].T
-        v_o = verts @ rot.T + tr  # (n, 8, 3) optical
-        front = np.einsum("nfd,nfd->nf", cam_xyz - fc, nrm) > 1e-9  # (n, 6) faces towards the camera
+        v_o = self.box_verts[box_sel] @ rot.T + tr  # (n, 8, 3) optical
+        front = np.einsum("nfd,nfd->nf", cam_xyz - self.face_centres[box_sel], self.face_normals[box_sel]) > 1e-9
         k = self.K[i]
         fx, fy, cx, cy = k[0, 0], k[1, 1], k[0, 2], k[1, 2]
         H, W = self.H, self.W
@@ -268,37 +270,42 @@ class Renderer:
         straddle = zmin < NEAR
         vis = (zmax >= NEAR) & front.any(1) & (straddle | ((hi[:, 0] >= 0) & (lo[:, 0] <= W - 1) &
                                                            (hi[:, 1] >= 0) & (lo[:, 1] <= H - 1)))
+        if not vis.any():
+            return
         uvi = np.round(uv * 8).astype(np.int32)  # 3 bits of sub-pixel precision
 
-        # depth order of the visible scene objects (the ego's body is nearest to its cameras)
-        scene_vis = vis & ~ego_part
-        vis_obj = np.unique(self.obj_of_box[boxes[scene_vis]])
+        # depth order of the visible objects; inside a car, its stacking order for this camera
+        vis_obj = np.unique(self.obj_of_box[box_sel[vis]])
         order = _depth_order(self.obj_foot[vis_obj], self.sep[np.ix_(vis_obj, vis_obj)], cam_xyz[:2])
-        pos = {int(b): j for j, b in enumerate(boxes)}
-        seq = []
-        for o in vis_obj[order]:
-            members = [pos[b] for b in self.objects[o]]
-            if len(members) > 1:  # a stack: the box nearest the camera's height last
-                zr = self.box_zrange[boxes[members]]
-                gap = np.maximum(zr[:, 0] - cam_xyz[2], cam_xyz[2] - zr[:, 1]).clip(0)
-                members = [members[t] for t in np.argsort(-gap, kind="stable")]
-            seq += members
-        seq += list(np.flatnonzero(ego_part))
-        colors = self.face_colors
-        for j in seq:
-            if not vis[j]:
-                continue
-            for f in np.flatnonzero(front[j]):
-                col = colors[boxes[j], f].tolist()
-                q = FACES[f]
-                if straddle[j] and z[j, q].min() < NEAR:
-                    pts = _clip_polygon_near(v_o[j, q])
-                    if pts.shape[0] < 3:
+        stacks = self.stack_order[i]
+        colors = self.face_color_lists
+        front_l = front.tolist()
+        vis_l = vis.tolist()
+        straddle_l = straddle.tolist()
+        pos_l = pos
+        for o in vis_obj[order].tolist():
+            for b in stacks[o]:
+                j = int(pos_l[b])
+                if not vis_l[j]:
+                    continue
+                cols = colors[b]
+                clip = straddle_l[j]
+                if clip:
+                    vj = v_o[j].tolist()
+                fj = front_l[j]
+                for f in range(6):
+                    if not fj[f]:
                         continue
-                    pix = np.round((pts[:, :2] / pts[:, 2:3] * (fx, fy) + (cx, cy)) * 8).astype(np.int32)
-                else:
-                    pix = uvi[j, q]
-                cv2.fillConvexPoly(img, pix, col, cv2.LINE_8, 3)
+                    q = FACES_L[f]
+                    if clip and min(vj[t][2] for t in q) < NEAR:
+                        pts = _clip_polygon_near([vj[t] for t in q])
+                        if len(pts) < 3:
+                            continue
+                        pix = np.array([(round((px / pz * fx + cx) * 8), round((py / pz * fy + cy) * 8))
+                                        for px, py, pz in pts], np.int32)
+                    else:
+                        pix = uvi[j, q]
+                    cv2.fillConvexPoly(img, pix, cols[f], cv2.LINE_8, 3)
 
     # ------------------------------------------------------------------------------------------
     def mark_ground(self, xy, radius: float, rgb=(255, 0, 255)):
@@ -312,22 +319,20 @@ class Renderer:
         self.planes[0] = ("ground", 0.0, _pyramid(tex, self.levels), self.texture_res)
 
 
-def _apply(m: np.ndarray, pts: np.ndarray) -> np.ndarray:
-    return pts @ m[:3, :3].T + m[:3, 3]
-
-
-def _clip_polygon_near(poly: np.ndarray) -> np.ndarray:
-    """Clip a convex polygon (k, 3) in optical coordinates to z >= NEAR (Sutherland–Hodgman)."""
+def _clip_polygon_near(poly: list) -> list:
+    """Clip a convex polygon [(x, y, z), ...] in optical coordinates to z >= NEAR
+    (Sutherland–Hodgman against one plane, on plain floats: it runs per face)."""
     out = []
-    k = poly.shape[0]
+    k = len(poly)
     for t in range(k):
         a, b = poly[t], poly[(t + 1) % k]
         ina, inb = a[2] >= NEAR, b[2] >= NEAR
         if ina:
             out.append(a)
         if ina != inb:
-            out.append(a + (NEAR - a[2]) / (b[2] - a[2]) * (b - a))
-    return np.array(out).reshape(-1, 3)
+            f = (NEAR - a[2]) / (b[2] - a[2])
+            out.append((a[0] + f * (b[0] - a[0]), a[1] + f * (b[1] - a[1]), NEAR))
+    return out
 
 
 def _separating_lines(foot: np.ndarray) -> np.ndarray:
@@ -379,20 +384,20 @@ def _depth_order(foot: np.ndarray, sep: np.ndarray, cam_xy: np.ndarray) -> np.nd
     side = sep[..., 0] * cam_xy[0] + sep[..., 1] * cam_xy[1] + sep[..., 2]
     hides = overlap & (side > 0) & np.any(sep != 0, -1)  # hides[i, j]: i in front of j
     dist = np.linalg.norm(rel.mean(1), axis=1)
-    # Kahn's algorithm: draw j before i whenever i hides j; ties by distance (farthest first)
-    blockers = hides.sum(0)  # number of objects in front of j... j waits for nothing; i waits for j
-    waits = hides.sum(1).astype(np.int64)  # i must wait for every j it hides
-    order, done = [], np.zeros(m, bool)
-    far_first = list(np.argsort(-dist, kind="stable"))
+    # Kahn's algorithm by layers: an object is drawn once everything it hides is drawn; within a
+    # layer, farthest first. A cycle (only possible for touching objects) falls back to distance.
+    waits = hides.sum(1)
+    done = np.zeros(m, bool)
+    order = []
     while len(order) < m:
-        ready = [t for t in far_first if not done[t] and waits[t] == 0]
-        if not ready:  # a cycle (objects touching or overlapping): fall back to distance
-            ready = [next(t for t in far_first if not done[t])]
-        t = ready[0]
-        order.append(t)
-        done[t] = True
-        waits -= hides[:, t]
-    del blockers
+        ready = np.flatnonzero(~done & (waits == 0))
+        if ready.size == 0:
+            rest = np.flatnonzero(~done)
+            ready = rest[[np.argmax(dist[rest])]]
+        ready = ready[np.argsort(-dist[ready], kind="stable")]
+        order.extend(ready.tolist())
+        done[ready] = True
+        waits = waits - hides[:, ready].sum(1)
     return np.asarray(order, np.int64)
 
 
@@ -403,13 +408,6 @@ def _pyramid(tex: np.ndarray, levels: int) -> list[np.ndarray]:
             break
         pyr.append(cv2.pyrDown(pyr[-1]))
     return pyr
-
-
-def _ego_boxes(size, rng) -> list[Box]:
-    """The ego car's own body (ego frame: rear axle at the origin), seen by the side cameras."""
-    length, width, height = size
-    paint = (0.75, 0.76, 0.78) if rng.random() < 0.5 else (0.12, 0.12, 0.14)
-    return [Box((length / 2 - 1.0, 0.0), 0.0, length, width, 0.8, 0.2, paint, "ego")]
 
 
 # ----------------------------------------------------------------------------------------------
