@@ -1,0 +1,104 @@
+"""Camera encoder: EfficientNet backbone + ASPP head + upsample-concat (SPEC §4.1).
+
+Axis legend: B batch (batch × cameras here), H W image, h w = H/8 W/8, C channels, D depth bins.
+
+Per image: backbone → stride-8 (C8) and stride-16 (C16) maps. A head on the stride-16 map:
+ASPP (1×1 branch; 3×3 branches dilated at `aspp_rates`; an image-pooling branch; `aspp_channels`
+each; concat → 1×1 → BN → ReLU → dropout) → 3×3 conv BN ReLU → 1×1 conv (bias) back to C16; then
+×2 bilinear upsample, concat [stride-8 endpoint, upsampled], two 3×3 conv BN ReLU → `out` channels
+at h×w. The feature head outputs `bev_channels`; a second identical head (when
+`use_depth_distribution`) outputs D depth logits. All convs here pad the PyTorch way.
+
+Parameter names follow the reference's nn.Sequential indices, with each numeric index appended
+to the preceding name by "_": torch `cam_encoder.feature_layer_1.0.convs.1.0.weight` ↔ flax
+`cam_encoder/feature_layer_1_0/convs_1_0/kernel`, `feature_layer_1.4` ↔ `feature_layer_1_4`,
+`feature_layer_2.conv.3` ↔ `feature_layer_2/conv_3` (likewise `depth_layer_*`).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+from flax import linen as nn
+
+from jparking.models.convs import Conv2d, resize_bilinear, torch_bn, torch_padding
+from jparking.models.efficientnet import EfficientNet
+
+
+class ASPP(nn.Module):
+    """DeepLabV3 atrous spatial pyramid pooling (torchvision layout: `convs_0..4`, `project_0/1`)."""
+
+    channels: int
+    rates: tuple[int, ...]
+    dropout: float
+    dtype: Any = jnp.float32
+
+    @nn.compact
+    def __call__(self, x_bhwc: jax.Array, train: bool) -> jax.Array:
+        dt, c = self.dtype, self.channels
+        branches = [nn.relu(torch_bn(dt, "convs_0_1")(Conv2d(c, 1, dtype=dt, name="convs_0_0")(x_bhwc), train))]
+        for i, rate in enumerate(self.rates, start=1):
+            y = Conv2d(c, 3, padding=torch_padding(3, rate), dilation=rate, dtype=dt, name=f"convs_{i}_0")(x_bhwc)
+            branches.append(nn.relu(torch_bn(dt, f"convs_{i}_1")(y, train)))
+        i = len(self.rates) + 1
+        pooled = jnp.mean(x_bhwc.astype(jnp.float32), axis=(1, 2), keepdims=True).astype(dt)
+        pooled = nn.relu(torch_bn(dt, f"convs_{i}_2")(Conv2d(c, 1, dtype=dt, name=f"convs_{i}_1")(pooled), train))
+        # bilinear upsampling of a 1×1 map is a broadcast
+        branches.append(jnp.broadcast_to(pooled, x_bhwc.shape[:3] + (c,)))
+        y = jnp.concatenate(branches, axis=-1)
+        y = nn.relu(torch_bn(dt, "project_1")(Conv2d(c, 1, dtype=dt, name="project_0")(y), train))
+        return nn.Dropout(self.dropout, deterministic=not train)(y)
+
+
+class CameraEncoder(nn.Module):
+    """(B, H, W, 3) images → feature (B, h, w, bev_channels) and depth logits (B, h, w, D) or None."""
+
+    backbone: str = "efficientnet-b4"
+    width_scale: float = 1.0
+    depth_scale: float = 1.0
+    drop_connect_rate: float = 0.2
+    depthwise_impl: str = "auto"
+    out_channels: int = 64
+    aspp_channels: int = 64
+    aspp_rates: tuple[int, ...] = (12, 24, 36)
+    aspp_dropout: float = 0.5
+    depth_bins: int = 0  # 0: no depth head
+    dtype: Any = jnp.float32
+
+    @nn.compact
+    def __call__(self, images_bhwc: jax.Array, train: bool) -> tuple[jax.Array, jax.Array | None]:
+        s8, s16 = EfficientNet(self.backbone, self.width_scale, self.depth_scale, self.drop_connect_rate,
+                               self.depthwise_impl, self.dtype, name="backbone")(images_bhwc, train)
+        feat = self._head("feature_layer", s8, s16, self.out_channels, train)
+        depth = None
+        if self.depth_bins:
+            depth = self._head("depth_layer", s8, s16, self.depth_bins, train)
+        return feat, depth
+
+    def _head(self, prefix: str, s8, s16, out: int, train: bool):
+        dt = self.dtype
+        c16 = s16.shape[-1]
+        x = ASPP(self.aspp_channels, self.aspp_rates, self.aspp_dropout, dt, name=f"{prefix}_1_0")(s16, train)
+        x = Conv2d(self.aspp_channels, 3, padding=torch_padding(3), dtype=dt, name=f"{prefix}_1_1")(x)
+        x = nn.relu(torch_bn(dt, f"{prefix}_1_2")(x, train))
+        x = Conv2d(c16, 1, use_bias=True, dtype=dt, name=f"{prefix}_1_4")(x)
+        return UpsampleConcat(out, dt, name=f"{prefix}_2")(x, s8, train)
+
+
+class UpsampleConcat(nn.Module):
+    """×2 bilinear upsample (half-pixel), concat [skip, upsampled], two 3×3 conv BN ReLU."""
+
+    out_channels: int
+    dtype: Any = jnp.float32
+
+    @nn.compact
+    def __call__(self, x_bhwc: jax.Array, skip_bhwc: jax.Array, train: bool) -> jax.Array:
+        dt = self.dtype
+        x = resize_bilinear(x_bhwc, skip_bhwc.shape[1:3])
+        x = jnp.concatenate([skip_bhwc.astype(dt), x.astype(dt)], axis=-1)
+        for conv, bn in (("conv_0", "conv_1"), ("conv_3", "conv_4")):
+            x = Conv2d(self.out_channels, 3, padding=torch_padding(3), dtype=dt, name=conv)(x)
+            x = nn.relu(torch_bn(dt, bn)(x, train))
+        return x

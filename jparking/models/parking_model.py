@@ -1,0 +1,227 @@
+"""The whole ParkingE2E network and its planning entry point (SPEC §4).
+
+Axis legend: B batch, N cameras (front, left, right, rear), H W image, X Y BEV cells (X forward),
+C channels, T tokens, P points (30), V vocabulary.
+
+    images (B, N, H, W, 3) ─ lss_bev_model ─→ camera BEV (B, 200, 200, 64) ─ image_res_encoder ─┐
+    target (B, 2) ─ heat map (B, 200, 200, 1) ─ target_res_encoder ────────────────────────────┤
+                                   fused (B, 16, 16, 256) ←── bev_query | plus | bev_concat ───┘
+    fused ─→ memory ─→ trajectory_decoder (tokens) or the GRU baseline (points)
+
+Public API:
+    model = ParkingModel(cfg)
+    variables = init_variables(cfg, rng, batch_size=1)          # {'params', 'batch_stats'}
+    out, new_vars = model.apply(variables, batch, train=True, rngs={'dropout': k1, 'noise': k2},
+                                mutable=['batch_stats'])
+    plan = make_plan_fn(cfg); res = plan(variables, images, intrinsics, extrinsics, target)
+
+`batch`: images (B, N, H, W, 3) float32 ImageNet-normalised; intrinsics (B, N, 3, 3) for H×W;
+extrinsics (B, N, 4, 4) veh2cam; target (B, 2) ego metres; tokens (B, seq_len) int32
+(transformer decoder); points/num_points are not used by the network (the GRU loss uses them).
+Output: {'logits': (B, seq_len − 1, V)} for the transformer decoder (input tokens[:, :-1]), or
+{'points': (B, P, 2)} for the GRU decoder.
+
+Parameter tree: top-level names are the reference's (`lss_bev_model`, `image_res_encoder`,
+`target_res_encoder`, `bev_query`, `trajectory_decoder`; `bev_concat` for concat fusion). The
+general rule from a reference state-dict key to a flax path: split at ".", append every numeric
+component to the preceding one with "_" (`_blocks.3` → `_blocks_3`, `layer1.0` → `layer1_0`,
+`feature_layer_1.0.convs.2.1` → `feature_layer_1_0/convs_2_1`), drop the `parking_model.`
+prefix; then the leaf: conv `weight` → `kernel` (O,I,kh,kw → kh,kw,I,O), linear `weight` →
+`kernel` (transposed), BN/LN `weight` → `scale`, `running_mean/var` → batch_stats `mean/var`,
+embedding `weight` → `embedding`, `in_proj_weight/bias` → split into `q_proj`, `k_proj`, `v_proj`.
+The buffers `frustum`, `bev_*` and the unused ResNet `layer4` have no counterpart.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import flax
+import jax
+import jax.numpy as jnp
+import numpy as np
+from flax import linen as nn
+
+from jparking.config import Config
+from jparking.models.bev_encoder import BevEncoder
+from jparking.models.fusion import BevConcat, BevQuery, fuse_plus
+from jparking.models.gru_decoder import GRUDecoder
+from jparking.models.lift_splat import LiftSplatShoot
+from jparking.models.target import target_heatmap
+from jparking.models.trajectory_decoder import DecodeResult, TrajectoryDecoder, memory_from_fused
+from jparking.models import trajectory_decoder as _td
+
+
+def compute_dtype(cfg: Config):
+    return jnp.bfloat16 if cfg.model.dtype == "bfloat16" else jnp.float32
+
+
+class ParkingModel(nn.Module):
+    """ParkingE2E: surround images + target → token logits (or GRU points)."""
+
+    cfg: Config
+
+    def setup(self):
+        m, dt = self.cfg.model, compute_dtype(self.cfg)
+        self.lss_bev_model = LiftSplatShoot(m, tuple(self.cfg.data.image_size))
+        self.image_res_encoder = BevEncoder(m.bev_encoder_size, m.bev_encoder_channels, dtype=dt)
+        self.target_res_encoder = BevEncoder(m.bev_encoder_size, m.bev_encoder_channels, dtype=dt)
+        if m.fusion_method == "query":
+            self.bev_query = BevQuery(m.query_en_layers, m.query_en_heads, m.query_en_ff, m.query_en_dropout, dt)
+        elif m.fusion_method == "concat":
+            self.bev_concat = BevConcat(dt)
+        if m.decoder_method == "transformer":
+            self.trajectory_decoder = TrajectoryDecoder(**decoder_fields(self.cfg))
+        else:
+            self.trajectory_decoder = GRUDecoder(m.gru_mlp, m.gru_hidden, self.cfg.data.num_points, dt)
+
+    def encode(self, images, intrinsics, extrinsics, target, train: bool = False) -> jax.Array:
+        """Images (B, N, H, W, 3), K (B, N, 3, 3), veh2cam (B, N, 4, 4), target (B, 2) →
+        fused BEV map (B, X', Y', C) (16×16×256 for the defaults)."""
+        m = self.cfg.model
+        bev = self.lss_bev_model(images, intrinsics, extrinsics, train)
+        noise = self.make_rng("noise") if (train and m.add_noise_to_target) else None
+        heat = target_heatmap(target, m, noise)
+        cam_feat = self.image_res_encoder(bev, train)
+        tgt_feat = self.target_res_encoder(heat, train)
+        if m.fusion_method == "query":
+            return self.bev_query(tgt_feat, cam_feat, train)
+        if m.fusion_method == "concat":
+            return self.bev_concat(tgt_feat, cam_feat, train)
+        return fuse_plus(tgt_feat, cam_feat)
+
+    def memory(self, fused_bxyc: jax.Array) -> jax.Array:
+        return memory_from_fused(fused_bxyc, self.cfg.model.memory_layout)
+
+    def __call__(self, batch: dict[str, jax.Array], train: bool = False) -> dict[str, jax.Array]:
+        fused = self.encode(batch["images"], batch["intrinsics"], batch["extrinsics"], batch["target"], train)
+        if self.cfg.model.decoder_method == "gru":
+            return {"points": self.trajectory_decoder(fused, train)}
+        logits, _ = self.trajectory_decoder(batch["tokens"][:, :-1], self.memory(fused), None, train)
+        return {"logits": logits}
+
+
+def decoder_fields(cfg: Config) -> dict[str, Any]:
+    """The fields of the `trajectory_decoder` submodule (to build it standalone, same params)."""
+    m, d = cfg.model, cfg.data
+    return dict(vocab_size=d.vocab_size, max_len=d.seq_len - 1,
+                memory_len=m.fused_channels if m.memory_layout == "channels" else m.fused_cells,
+                dim=m.tf_de_dim, heads=m.tf_de_heads, num_layers=m.tf_de_layers, ff=m.tf_de_ff,
+                dropout=m.tf_de_dropout, embed_dropout=m.tf_de_embed_dropout, pad=d.pad, dtype=compute_dtype(cfg))
+
+
+def dummy_batch(cfg: Config, batch_size: int = 1) -> dict[str, jax.Array]:
+    """A batch of the documented shapes (zeros; identity camera matrices)."""
+    d = cfg.data
+    h, w = d.image_size
+    n = 4
+    return {
+        "images": jnp.zeros((batch_size, n, h, w, 3), jnp.float32),
+        "intrinsics": jnp.broadcast_to(jnp.eye(3, dtype=jnp.float32), (batch_size, n, 3, 3)),
+        "extrinsics": jnp.broadcast_to(jnp.eye(4, dtype=jnp.float32), (batch_size, n, 4, 4)),
+        "target": jnp.zeros((batch_size, 2), jnp.float32),
+        "tokens": jnp.full((batch_size, d.seq_len), d.pad, jnp.int32).at[:, 0].set(d.bos),
+        "points": jnp.zeros((batch_size, d.num_points, 2), jnp.float32),
+        "num_points": jnp.zeros((batch_size,), jnp.int32),
+    }
+
+
+def init_variables(cfg: Config, rng: jax.Array, batch_size: int = 1) -> dict[str, Any]:
+    """{'params': ..., 'batch_stats': ...} of a freshly initialised model. Jit-able (and
+    `jax.eval_shape`-able: nothing is allocated then)."""
+    return ParkingModel(cfg).init({"params": rng}, dummy_batch(cfg, batch_size), train=False)
+
+
+# ----------------------------------------------------------------------------------------------
+# Planning: greedy decoding, de-tokenisation, Bézier smoothing, headings (SPEC §4.8)
+# ----------------------------------------------------------------------------------------------
+
+
+@flax.struct.dataclass
+class PlanOutput:
+    tokens: jax.Array  # (B, item_number·P) int32 greedy tokens after BOS; PAD after EOS
+    raw_points: jax.Array  # (B, P, 2) de-tokenized metres; rows past num_valid repeat the last valid
+    num_valid: jax.Array  # (B,) int32 valid points
+    points: jax.Array  # (B, P, 2) Bézier-smoothed points (ego metres)
+    headings: jax.Array  # (B, P) float32 radians: the negated tangent (the car reverses)
+
+
+def greedy_decode(variables, cfg: Config, memory: jax.Array, use_cache: bool = True) -> DecodeResult:
+    """Greedy decoding of the trajectory tokens from decoder memory (B, S, E) (see
+    `ParkingModel.memory`). `variables` is the whole model's; jit-able."""
+    d = cfg.data
+    return _td.greedy_decode(TrajectoryDecoder(**decoder_fields(cfg)), variables["params"]["trajectory_decoder"],
+                             memory, bos=d.bos, eos=d.eos, max_tokens=d.item_number * d.num_points,
+                             use_cache=use_cache)
+
+
+def tokens_to_points(tokens_bt: jax.Array, cfg: Config) -> tuple[jax.Array, jax.Array]:
+    """Greedy tokens (B, item_number·P) → (points (B, P, 2) metres, num_valid (B,)): cut at the first
+    special token (EOS, or a stray BOS/PAD) to whole points; rows past num_valid repeat the last
+    valid point (zeros when there is none)."""
+    d = cfg.data
+    b, t = tokens_bt.shape
+    special = tokens_bt >= d.token_nums
+    first = jnp.where(jnp.any(special, axis=1), jnp.argmax(special, axis=1), t)
+    num_valid = (first // d.item_number).astype(jnp.int32)
+    vals = tokens_bt.reshape(b, -1, d.item_number)[..., :2].astype(jnp.float32)
+    pts = vals / (d.token_nums - 1) * 2 * d.xy_max - d.xy_max
+    p = pts.shape[1]
+    last = jnp.take_along_axis(pts, jnp.maximum(num_valid - 1, 0)[:, None, None], axis=1)
+    last = jnp.where((num_valid > 0)[:, None, None], last, 0.0)
+    keep = jnp.arange(p)[None, :, None] < num_valid[:, None, None]
+    return jnp.where(keep, pts, last), num_valid
+
+
+def bezier_basis(num_points: int) -> np.ndarray:
+    """(P + 1, P, P) Bernstein weights: [n, s, i] is control point i's weight at sample s
+    (t = linspace(0, 1, P)) of the degree-(n−1) curve through n control points (row 0: none)."""
+    t = np.linspace(0.0, 1.0, num_points)
+    basis = np.zeros((num_points + 1, num_points, num_points))
+    for n in range(1, num_points + 1):
+        for i in range(n):
+            basis[n, :, i] = math.comb(n - 1, i) * t ** i * (1 - t) ** (n - 1 - i)
+    return basis.astype(np.float32)
+
+
+def bezier_smooth(points_bp2: jax.Array, num_valid_b: jax.Array) -> jax.Array:
+    """One Bézier curve with the first num_valid points as control points, sampled at P points."""
+    basis = jnp.asarray(bezier_basis(points_bp2.shape[1]))[num_valid_b]  # (B, P, P)
+    return jnp.einsum("bsi,bic->bsc", basis, points_bp2, precision="highest")
+
+
+def headings(points_bp2: jax.Array) -> jax.Array:
+    """Per-point heading (B, P) radians = angle of the negated tangent, the tangent by the
+    five-point central difference (−p[i+2] + 8p[i+1] − 8p[i−1] + p[i−2]) / 12, the ends extended
+    by point reflection (p[−k] = 2p[0] − p[k]); a zero tangent gives heading 0."""
+    p = points_bp2
+    head = 2 * p[:, :1] - p[:, 2:0:-1]
+    tail = 2 * p[:, -1:] - p[:, -2:-4:-1]
+    e = jnp.concatenate([head, p, tail], axis=1)
+    tangent = (-e[:, 4:] + 8 * e[:, 3:-1] - 8 * e[:, 1:-3] + e[:, :-4]) / 12.0
+    tx, ty = tangent[..., 0], tangent[..., 1]
+    flat = (jnp.abs(tx) + jnp.abs(ty)) < 1e-9
+    return jnp.where(flat, 0.0, jnp.arctan2(-ty, -tx)).astype(jnp.float32)
+
+
+def make_plan_fn(cfg: Config, use_cache: bool = True):
+    """A jitted `plan(variables, images, intrinsics, extrinsics, target) -> PlanOutput` (eval mode)."""
+    model = ParkingModel(cfg)
+    p = cfg.data.num_points
+
+    def plan(variables, images, intrinsics, extrinsics, target) -> PlanOutput:
+        fused = model.apply(variables, images, intrinsics, extrinsics, target, method=ParkingModel.encode)
+        if cfg.model.decoder_method == "gru":
+            raw = model.apply(variables, fused, method=lambda mdl, f: mdl.trajectory_decoder(f, False))
+            b = raw.shape[0]
+            tokens = jnp.full((b, cfg.data.item_number * p), cfg.data.pad, jnp.int32)
+            num_valid = jnp.full((b,), p, jnp.int32)
+        else:
+            memory = memory_from_fused(fused, cfg.model.memory_layout)
+            tokens = greedy_decode(variables, cfg, memory, use_cache).tokens
+            raw, num_valid = tokens_to_points(tokens, cfg)
+        smooth = bezier_smooth(raw.astype(jnp.float32), num_valid)
+        return PlanOutput(tokens, raw.astype(jnp.float32), num_valid, smooth, headings(smooth))
+
+    return jax.jit(plan)

@@ -1,0 +1,149 @@
+"""Autoregressive trajectory-token decoder and its greedy decoding loop (SPEC §4.6–4.8).
+
+Axis legend: B batch, T tokens, S memory tokens, E width (`tf_de_dim`), V vocabulary,
+T_max = the positional-embedding length (seq_len − 1 = 62 for the defaults).
+
+Token embedding (V × E) + learned positional embedding (1, T_max, E) → dropout → post-norm
+transformer decoder (causal self-attention with PAD keys masked, cross-attention to the memory)
+→ linear E → V. Memory layout (`memory_layout`, see `memory_from_fused`): "channels" (the
+reference: the fused map (B, C, X·Y) gives C memory tokens of X·Y features) or "cells"
+(X·Y tokens of C features).
+
+`__call__(tokens, memory, cache=None)` → (logits (B, T, V) float32, cache): with `cache=None`
+it is the teacher-forced pass; with a `KVCache` (from `init_cache(batch)`) it appends the T new
+tokens at `cache.index`. Pass `memory=None` once the cache holds the memory's keys/values.
+
+`greedy_decode` runs greedy argmax decoding as one `lax.while_loop` that stops when every row
+has emitted EOS or `max_tokens` are out; with `use_cache=False` it re-runs the whole padded
+sequence at every step, exactly as the reference does, for checks and benchmarks.
+
+Parameter names: torch `trajectory_decoder.embedding.weight` ↔ flax
+`trajectory_decoder/embedding/embedding`; `pos_embed` (1, 62, E) ↔ `pos_embed`;
+`tf_decoder.layers.N...` ↔ `tf_decoder/layers_N/...`; `output.weight` ↔ `output/kernel`
+(transposed), `output.bias` ↔ `output/bias`.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import flax
+import jax
+import jax.numpy as jnp
+from flax import linen as nn
+
+from jparking.models.transformer import KVCache, TransformerDecoder
+
+
+def memory_from_fused(fused_bxyc: jax.Array, layout: str) -> jax.Array:
+    """(B, X, Y, C) fused map → decoder memory: "channels" (B, C, X·Y), "cells" (B, X·Y, C)."""
+    b, x, y, c = fused_bxyc.shape
+    cells = fused_bxyc.reshape(b, x * y, c)
+    return jnp.swapaxes(cells, 1, 2) if layout == "channels" else cells
+
+
+class TrajectoryDecoder(nn.Module):
+    vocab_size: int
+    max_len: int  # T_max: positional embeddings (seq_len - 1)
+    memory_len: int  # S
+    dim: int
+    heads: int
+    num_layers: int
+    ff: int
+    dropout: float
+    embed_dropout: float
+    pad: int
+    dtype: Any = jnp.float32
+
+    def setup(self):
+        self.embedding = nn.Embed(self.vocab_size, self.dim, embedding_init=nn.initializers.normal(1.0))
+        self.pos_embed = self.param("pos_embed", nn.initializers.normal(0.02), (1, self.max_len, self.dim),
+                                    jnp.float32)
+        self.embed_drop = nn.Dropout(self.embed_dropout)
+        self.tf_decoder = TransformerDecoder(self.num_layers, self.dim, self.heads, self.ff, self.dropout,
+                                             self.dtype)
+        self.output = nn.Dense(self.vocab_size, dtype=self.dtype)
+
+    def init_cache(self, batch: int) -> KVCache:
+        """An empty cache for `batch` rows (needs no parameters)."""
+        return KVCache.zeros(self.num_layers, batch, self.max_len, self.memory_len, self.heads,
+                             self.dim // self.heads, self.dtype)
+
+    def __call__(self, tokens_bt: jax.Array, memory_bse: jax.Array | None, cache: KVCache | None = None,
+                 train: bool = False) -> tuple[jax.Array, KVCache | None]:
+        t = tokens_bt.shape[1]
+        x = self.embedding(tokens_bt).astype(self.dtype)
+        not_pad = tokens_bt != self.pad
+        if cache is None:
+            pos = self.pos_embed[:, :t]
+            causal = jnp.tril(jnp.ones((t, t), bool))
+            mask = causal[None] & not_pad[:, None, :]
+        else:
+            pos = jax.lax.dynamic_slice_in_dim(self.pos_embed, cache.index, t, axis=1)
+            key_valid = jax.lax.dynamic_update_slice_in_dim(cache.key_valid, not_pad, cache.index, axis=1)
+            q_pos = cache.index + jnp.arange(t)
+            k_pos = jnp.arange(self.max_len)
+            mask = (k_pos[None, None, :] <= q_pos[None, :, None]) & key_valid[:, None, :]
+            cache = cache.replace(key_valid=key_valid)
+        x = self.embed_drop(x + pos.astype(self.dtype), deterministic=not train)
+        if memory_bse is not None:
+            memory_bse = memory_bse.astype(self.dtype)
+        y, cache = self.tf_decoder(x, memory_bse, mask, train, cache)
+        return self.output(y).astype(jnp.float32), cache
+
+
+@flax.struct.dataclass
+class DecodeResult:
+    tokens: jax.Array  # (B, max_tokens) int32 greedy tokens after BOS; PAD after EOS
+    logits: jax.Array  # (B, max_tokens, V) float32: logits that produced each token (0 after `steps`)
+    steps: jax.Array  # () int32: decoding steps run
+
+
+def greedy_decode(decoder: TrajectoryDecoder, params, memory_bse: jax.Array, *, bos: int, eos: int,
+                  max_tokens: int, use_cache: bool = True) -> DecodeResult:
+    """Greedy decoding from [BOS] in one `lax.while_loop`; stops when every row has emitted EOS
+    or `max_tokens` tokens are out. Rows that have ended emit PAD. Jit-able."""
+    b = memory_bse.shape[0]
+    pad, v = decoder.pad, decoder.vocab_size
+    variables = {"params": params}
+    tokens0 = jnp.full((b, max_tokens), pad, jnp.int32)
+    logits0 = jnp.zeros((b, max_tokens, v), jnp.float32)
+    done0 = jnp.zeros((b,), bool)
+
+    def emit(step, last_bv, tokens, logits, done):
+        tok = jnp.where(done, pad, jnp.argmax(last_bv, axis=-1).astype(jnp.int32))
+        tokens = jax.lax.dynamic_update_slice_in_dim(tokens, tok[:, None], step, axis=1)
+        logits = jax.lax.dynamic_update_slice_in_dim(logits, last_bv[:, None], step, axis=1)
+        return tok, tokens, logits, done | (tok == eos)
+
+    def cond(state):
+        return (state[0] < max_tokens) & ~jnp.all(state[-1])
+
+    if use_cache:
+        first, cache = decoder.apply(variables, jnp.full((b, 1), bos, jnp.int32), memory_bse,
+                                     decoder.init_cache(b))
+
+        def body(state):
+            step, cache, last, tokens, logits, done = state
+            tok, tokens, logits, done = emit(step, last, tokens, logits, done)
+            nxt, cache = decoder.apply(variables, tok[:, None], None, cache)
+            return step + 1, cache, nxt[:, 0], tokens, logits, done
+
+        state = (jnp.zeros((), jnp.int32), cache, first[:, 0], tokens0, logits0, done0)
+        step, _, _, tokens, logits, _ = jax.lax.while_loop(cond, body, state)
+    else:
+        if max_tokens + 1 > decoder.max_len:
+            raise ValueError(f"max_tokens {max_tokens} + BOS exceeds the decoder length {decoder.max_len}")
+        seq0 = jnp.full((b, decoder.max_len), pad, jnp.int32).at[:, 0].set(bos)
+
+        def body(state):
+            step, seq, tokens, logits, done = state
+            all_logits, _ = decoder.apply(variables, seq, memory_bse)
+            last = jax.lax.dynamic_index_in_dim(all_logits, step, axis=1, keepdims=False)
+            tok, tokens, logits, done = emit(step, last, tokens, logits, done)
+            seq = jax.lax.dynamic_update_slice_in_dim(seq, tok[:, None], step + 1, axis=1)
+            return step + 1, seq, tokens, logits, done
+
+        state = (jnp.zeros((), jnp.int32), seq0, tokens0, logits0, done0)
+        step, _, tokens, logits, _ = jax.lax.while_loop(cond, body, state)
+    return DecodeResult(tokens, logits, step)
