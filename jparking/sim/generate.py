@@ -45,7 +45,7 @@ from jparking.sim.scene import SCENE_TYPES, generate_scene
 
 SPLITS = {"train": 0, "val": 1, "test": 2}  # scene seeds of split k are ≡ k (mod 4)
 YAW_CHANGE_DEG = (50.0, 135.0)
-PNG_PARAMS = [cv2.IMWRITE_PNG_COMPRESSION, 3]
+PNG_PARAMS = [cv2.IMWRITE_PNG_COMPRESSION, 1]  # zlib level 1: encoding is most of the writing time
 
 
 def scene_seed(seed: int, split: str, index: int, attempt: int = 0) -> int:

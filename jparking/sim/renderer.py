@@ -14,14 +14,18 @@ How a frame is made, per camera (front, left, right, rear):
    matching its footprint on the ground (fixed too), so far lines do not shimmer. Pixels are
    grouped by (plane, level) in a packed buffer, then put back in place by a nearest remap.
    Pixels above the horizon outdoors see a fixed sky gradient.
-3. Boxes. Every box (parked cars' bodies, cabins and wheels, pillars, walls) is projected with
-   its 8 corners (clipped to the near plane when it straddles the camera), its silhouette filled
-   with `cv2.fillConvexPoly`, and inside it each pixel's exact depth is the ray's entry into the
-   box — the slab test: the farthest of the front-facing face planes it crosses, whose inverse
-   depth is affine in (u, v). A per-camera inverse-depth buffer keeps the nearest hit of all
-   boxes, so occlusion between boxes is exact; boxes always occlude the ground and ceiling
-   behind them (a ray meets a box before it could cross either plane). Faces are flat-shaded
-   (ambient + two directional lights, Lambert).
+3. Boxes. Every box (parked cars' bodies, cabins and wheels, pillars, walls, buildings) has its
+   corners moved into the optical frame; each face turned towards the camera is clipped to the
+   near plane when it straddles it, projected and filled (`cv2.fillConvexPoly`) with its flat
+   shade (ambient + a main and a fill light, Lambert). Occlusion is by drawing order, and the
+   order is exact, not a distance heuristic: objects (a car's boxes form one object) have
+   disjoint footprints (scene.py guarantees it), so any two that overlap in the view have a
+   vertical separating plane, precomputed from their footprints, and the one on the camera's
+   side is in front; a topological sort of that relation (acyclic for disjoint convex objects
+   in the plane) gives a far-to-near order. Inside a car the boxes are stacked (wheels under
+   the body under the cabin) and drawn from the farthest from the camera's height to the
+   nearest. Boxes always hide the ground and ceiling behind them (a ray meets a box before it
+   could cross either plane), so painting them over the textured planes is exact too.
 
 `Renderer(scene, camera_config).render((x, y, yaw))` returns (4, H, W, 3) uint8 RGB.
 """
