@@ -32,6 +32,7 @@ STRAIGHTS = (2.5, 2.0, 1.5, 1.0, 0.6, 0.3, 0.0)  # final straight lengths tried 
 RADIUS_SCALES = (1.05, 1.15, 1.3, 1.5, 1.75, 1.0)  # × the minimum radius, tried in this order
 MAX_TURN = 1.6 * math.pi  # reject paths that loop around (total |turning| above this)
 MARGIN = 0.10  # clearance kept around the car while planning (m)
+MIN_MARGIN = 0.03  # the oracle re-planner's fallback clearance (m)
 
 
 def min_turning_radius(sim_cfg: SimConfig) -> float:
@@ -196,7 +197,15 @@ def plan_reverse_in(scene: Scene, start_xyyaw, sim_cfg: SimConfig, rng: np.rando
 
 def plan_maneuver(scene: Scene, start_xyyaw, sim_cfg: SimConfig, rng: np.random.Generator | None = None,
                   margin: float = MARGIN) -> Maneuver | None:
-    """The `Maneuver` behind `plan_reverse_in`."""
+    """The `Maneuver` behind `plan_reverse_in`. When nothing keeps `margin` clear, a re-plan
+    without `rng` (the oracle's) settles for a third of it."""
+    man = _plan(scene, start_xyyaw, sim_cfg, rng, margin)
+    if man is None and rng is None and margin > MIN_MARGIN:
+        man = _plan(scene, start_xyyaw, sim_cfg, None, MIN_MARGIN)
+    return man
+
+
+def _plan(scene: Scene, start_xyyaw, sim_cfg: SimConfig, rng, margin: float) -> Maneuver | None:
     start = np.asarray(start_xyyaw, np.float64).reshape(3)
     goal = scene.target_pose(sim_cfg)
     r_min = min_turning_radius(sim_cfg)
