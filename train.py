@@ -42,6 +42,7 @@ def parse_args(argv=None):
 def main(argv=None) -> int:
     ap, args = parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s: %(message)s")
+    logging.getLogger("absl").setLevel(logging.WARNING)  # orbax logs every save step at INFO
     from jparking.train.distributed import initialize
 
     initialize(args.coordinator, args.num_processes, args.process_id, auto=args.distributed)

@@ -7,6 +7,9 @@ from pathlib import Path
 import pytest
 
 sys.path.insert(0, str(Path(__file__).parent))
+# A persistent XLA compilation cache shared by the test process and the training subprocesses it
+# starts: the same tiny network is compiled once per CI run instead of once per subprocess.
+os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", "/tmp/jparking-test-xla-cache")
 os.chdir(Path(__file__).parent.parent)  # configs/ paths are relative to the repository root
 
 from _datasets import write_small_dataset  # noqa: E402

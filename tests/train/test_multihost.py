@@ -18,6 +18,7 @@ from jparking.train.checkpoint import load_for_inference
 
 REPO = Path(__file__).resolve().parents[2]
 SETS = ["data.num_workers=0", "train.batch_size=4", "train.epochs=1", "train.log_every_steps=1",
+        "train.schedule=constant", "train.learning_rate=3e-3",
         "train.val_greedy_samples=2"]
 TIMEOUT = 420
 

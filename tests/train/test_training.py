@@ -21,7 +21,10 @@ from jparking.train.optim import make_schedule
 
 REPO = Path(__file__).resolve().parents[2]
 TINY = str(REPO / "configs" / "tiny.yaml")
-FAST = ["data.num_workers=0", "train.val_greedy_samples=4", "train.log_every_steps=1"]
+# Same hyper-parameters in every test, so that the compiled steps are shared through the
+# persistent compilation cache (a learning rate or schedule is a constant of the program).
+FAST = ["data.num_workers=0", "train.val_greedy_samples=4", "train.log_every_steps=1",
+        "train.schedule=constant", "train.learning_rate=3e-3"]
 
 
 def _train(workdir, data, *sets, env=None, max_steps=None, timeout=600, check=True):
@@ -51,7 +54,7 @@ def test_cosine_schedule_is_stepped_per_epoch():
 
 def test_loss_falls_and_checkpoints(tmp_path, small_dataset):
     wd = tmp_path / "run"
-    _train(wd, small_dataset, "train.epochs=4", "train.val_every_epochs=2", "train.learning_rate=3e-3")
+    _train(wd, small_dataset, "train.epochs=4", "train.val_every_epochs=2")
     recs = _records(wd)
     first = np.mean([r["loss"] for r in recs[:3]])
     final = np.mean([r["loss"] for r in recs[-3:]])
@@ -63,7 +66,7 @@ def test_loss_falls_and_checkpoints(tmp_path, small_dataset):
     cfg, variables = load_for_inference(wd, "best")
     assert "params" in variables and "batch_stats" in variables
     # a second start resumes at the end: nothing more to do
-    r = _train(wd, small_dataset, "train.epochs=4", "train.val_every_epochs=2", "train.learning_rate=3e-3")
+    r = _train(wd, small_dataset, "train.epochs=4", "train.val_every_epochs=2")
     assert "resumed from" in r.stderr
 
 
@@ -134,4 +137,5 @@ def test_bad_flags_and_configs(tmp_path, small_dataset):
 
 def test_non_finite_loss_stops_with_step(tmp_path, small_dataset):
     r = _train(tmp_path / "nan", small_dataset, "train.learning_rate=1.0e+30", "train.epochs=3", check=False)
+    # (a learning rate of 1e30 sends the parameters to infinity after the first update)
     assert r.returncode == 1 and "non-finite loss" in r.stderr and "at step" in r.stderr
