@@ -97,19 +97,30 @@ def _data_dir(cfg: Config, workdir: Path, data_dir: str | None) -> Path:
 
 
 def ensure_dataset(cfg: Config, data_dir: Path) -> None:
-    """Generate the synthetic dataset when the config asks for it and the folder holds none."""
+    """Generate the synthetic dataset when the config asks for it and the folder holds none.
+
+    A generated dataset is marked complete by `<data_dir>/GENERATED.json`; a folder without the
+    mark (an interrupted generation) is generated anew.
+    """
+    marker = data_dir / "GENERATED.json"
     have = (data_dir / "train").is_dir() and any((data_dir / "train").iterdir())
-    if have:
-        return
     if cfg.data.source != "synthetic":
-        raise FileNotFoundError(f"{data_dir}: no dataset (expected {data_dir}/train/<scene>/<task>); "
-                                "pass --data DIR or set data.source: synthetic")
+        if not have:
+            raise FileNotFoundError(f"{data_dir}: no dataset (expected {data_dir}/train/<scene>/<task>); "
+                                    "pass --data DIR or set data.source: synthetic")
+        return
+    if have and marker.is_file():
+        return
+    if have and not any(p.is_file() for p in data_dir.rglob("scene.json")):
+        return  # a dataset from elsewhere (not the simulator's): use it as it is
     from jparking.sim.generate import generate_dataset
 
     if jax.process_index() == 0:
         log.info("generating the synthetic dataset in %s", data_dir)
         generate_dataset(data_dir, cfg.sim.train_tasks, cfg.sim.val_tasks, cfg.sim.seed, scenes=cfg.sim.scenes,
-                         workers=cfg.sim.workers, sim_cfg=cfg.sim, progress=True)
+                         workers=cfg.sim.workers, sim_cfg=cfg.sim, progress=True, overwrite=have)
+        marker.write_text(json.dumps({"train_tasks": cfg.sim.train_tasks, "val_tasks": cfg.sim.val_tasks,
+                                      "seed": cfg.sim.seed, "scenes": list(cfg.sim.scenes)}))
     if jax.process_count() > 1:
         from jax.experimental import multihost_utils
         multihost_utils.sync_global_devices("dataset generated")

@@ -1,0 +1,43 @@
+# The main job on a laptop CPU: synthetic data -> train -> closed-loop evaluation.
+#   python -m jparking.quickstart            (writes runs/quickstart; run again to continue)
+# Same architecture as the paper, every size shrunk to train in minutes on 2 cores; the world is
+# rendered at 192x108 (the reference rig's cameras, rescaled) and fed to the network at 64x112.
+data:
+  source: synthetic
+  image_size: [64, 112]
+  num_workers: 2
+model:
+  backbone: efficientnet-b0
+  backbone_width_scale: 0.25
+  backbone_depth_scale: 0.34
+  bev_channels: 16
+  aspp_channels: 8
+  aspp_rates: [2, 4, 6]
+  bev_x_bound: [-10.0, 10.0, 0.2]
+  bev_y_bound: [-10.0, 10.0, 0.2]
+  d_bound: [0.5, 12.5, 0.5]
+  bev_encoder_size: 128
+  bev_encoder_channels: [16, 32, 64]
+  query_en_dim: 64
+  query_en_heads: 4
+  query_en_layers: 1
+  query_en_ff: 128
+  tf_de_dim: 64
+  tf_de_heads: 4
+  tf_de_layers: 2
+  tf_de_ff: 256
+train:
+  epochs: 6
+  batch_size: 16
+  learning_rate: 1.0e-3
+  val_every_epochs: 2
+  log_every_steps: 10
+  val_greedy_samples: 64
+sim:
+  render_size: [192, 108]
+  train_tasks: 60
+  val_tasks: 6
+  workers: 2
+eval:
+  episodes: 30
+  workers: 2

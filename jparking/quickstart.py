@@ -1,0 +1,77 @@
+"""The main job: synthetic data -> train -> closed-loop evaluation, on the embedded default.
+
+    python -m jparking.quickstart [--config configs/quickstart.yaml] [--workdir runs/quickstart]
+                                  [--episodes N] [--set section.key=value ...]
+
+Every stage resumes: the dataset is generated once (a task at a time, so an interrupted
+generation continues), training continues from its latest checkpoint, and the evaluation is
+redone only when the checkpoint changed. Prints the Table-I-style report and the paths of the
+pictures.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import sys
+import time
+from pathlib import Path
+
+from jparking.config import ConfigError, load_config
+
+REPO_CONFIG = Path(__file__).resolve().parents[1] / "configs" / "quickstart.yaml"
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m jparking.quickstart", description=__doc__.split("\n\n")[0])
+    ap.add_argument("--config", default=str(REPO_CONFIG))
+    ap.add_argument("--workdir", default="runs/quickstart")
+    ap.add_argument("--episodes", type=int, default=None, help="closed-loop episodes (default: eval.episodes)")
+    ap.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE")
+    args = ap.parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s: %(message)s")
+    logging.getLogger("absl").setLevel(logging.WARNING)
+    try:
+        cfg = load_config(args.config, args.set)
+    except ConfigError as e:
+        ap.error(str(e))
+    if args.episodes is not None and args.episodes <= 0:
+        ap.error(f"--episodes {args.episodes}: expected a positive number")
+
+    from jparking.eval import run_evaluation
+    from jparking.train.checkpoint import load_for_inference, resolve_checkpoint
+    from jparking.train.trainer import NonFiniteLoss, train_and_evaluate
+
+    workdir = Path(args.workdir)
+    t0 = time.time()
+    print(f"[1/3 data + 2/3 train] {workdir} (config {args.config})", flush=True)
+    try:
+        train_and_evaluate(cfg, workdir)
+    except (NonFiniteLoss, FileNotFoundError, ValueError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 1
+    t_train = time.time() - t0
+
+    out = workdir / "eval"
+    step_dir = resolve_checkpoint(workdir, "best")
+    stamp = {"checkpoint": str(step_dir), "episodes": args.episodes or cfg.eval.episodes}
+    done = out / "report.json"
+    if done.is_file() and json.loads(done.read_text()).get("meta", {}).get("quickstart") == stamp:
+        print(f"[3/3 evaluate] up to date: {done}")
+        report = json.loads(done.read_text())
+    else:
+        print(f"[3/3 evaluate] closed loop on held-out worlds, checkpoint {step_dir.name}", flush=True)
+        cfg, variables = load_for_inference(workdir, "best")
+        report = run_evaluation(cfg, "model", variables, out, episodes=args.episodes,
+                                data_dir=str(workdir / "data"), open_loop=True, checkpoint=str(step_dir),
+                                meta={"quickstart": stamp})
+    print((out / "report.md").read_text())
+    pictures = sorted(str(p) for p in out.glob("*.png")) + sorted(str(p) for p in out.glob("*.gif"))
+    print("pictures:\n  " + "\n  ".join(pictures))
+    print(f"wall time: train {t_train / 60:.1f} min, total {(time.time() - t0) / 60:.1f} min")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
