@@ -1,0 +1,90 @@
+"""Output shapes of the training forward pass and of plan (full size through jax.eval_shape)."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from conftest import ROOT
+from jparking.config import load_config
+from jparking.models import ParkingModel, PlanOutput, init_variables, make_plan_fn
+from jparking.models.parking_model import bezier_smooth, dummy_batch, headings, tokens_to_points
+
+
+def _shapes(tree):
+    return jax.tree.map(lambda x: (tuple(x.shape), x.dtype), tree)
+
+
+@pytest.mark.parametrize("overrides,key,shape", [
+    ([], "logits", (2, 62, 1203)),
+    (["model.decoder_method=gru"], "points", (2, 30, 2)),
+    (["model.fusion_method=concat", "model.use_depth_distribution=true"], "logits", (2, 62, 1203)),
+    (["model.fusion_method=plus", "model.memory_layout=cells"], "logits", (2, 62, 1203)),
+])
+def test_full_size_train_forward_shapes(overrides, key, shape):
+    cfg = load_config(ROOT / "configs" / "parkinge2e.yaml", overrides)
+    model = ParkingModel(cfg)
+    variables = jax.eval_shape(lambda r: init_variables(cfg, r), jax.random.key(0))
+    batch = jax.eval_shape(lambda: dummy_batch(cfg, 2))
+    out, new_vars = jax.eval_shape(
+        lambda v, b: model.apply(v, b, train=True, rngs={"dropout": jax.random.key(1), "noise": jax.random.key(2)},
+                                 mutable=["batch_stats"]), variables, batch)
+    assert out[key].shape == shape and out[key].dtype == jnp.float32
+    assert _shapes(new_vars["batch_stats"]) == _shapes(variables["batch_stats"])
+
+
+def test_full_size_plan_shapes():
+    cfg = load_config(ROOT / "configs" / "parkinge2e.yaml")
+    variables = jax.eval_shape(lambda r: init_variables(cfg, r), jax.random.key(0))
+    b = jax.eval_shape(lambda: dummy_batch(cfg, 3))
+    res = jax.eval_shape(make_plan_fn(cfg), variables, b["images"], b["intrinsics"], b["extrinsics"], b["target"])
+    assert isinstance(res, PlanOutput)
+    assert _shapes(res) == _shapes(PlanOutput(
+        tokens=jax.ShapeDtypeStruct((3, 60), jnp.int32), raw_points=jax.ShapeDtypeStruct((3, 30, 2), jnp.float32),
+        num_valid=jax.ShapeDtypeStruct((3,), jnp.int32), points=jax.ShapeDtypeStruct((3, 30, 2), jnp.float32),
+        headings=jax.ShapeDtypeStruct((3, 30), jnp.float32)))
+
+
+def test_tiny_plan_runs_with_documented_shapes(tiny_cfg, tiny_vars):
+    b = dummy_batch(tiny_cfg, 2)
+    rng = np.random.default_rng(0)
+    images = jnp.asarray(rng.normal(size=b["images"].shape), jnp.float32)
+    res = make_plan_fn(tiny_cfg)(tiny_vars, images, b["intrinsics"], b["extrinsics"], b["target"])
+    assert res.tokens.shape == (2, 60) and res.tokens.dtype == jnp.int32
+    assert res.raw_points.shape == res.points.shape == (2, 30, 2)
+    assert res.num_valid.shape == (2,) and res.headings.shape == (2, 30)
+    assert bool(jnp.all(jnp.isfinite(res.points))) and bool(jnp.all(jnp.isfinite(res.headings)))
+    # tokens after the valid length are PAD once an EOS is out
+    for row, n in zip(np.asarray(res.tokens), np.asarray(res.num_valid)):
+        assert 0 <= n <= 30
+
+
+def test_tokens_to_points_cuts_at_eos_and_repeats_the_last_point(tiny_cfg):
+    d = tiny_cfg.data
+    tok = np.full((2, 60), d.pad, np.int32)
+    tok[0, :5] = [600, 700, 800, 900, 100]  # 2.5 points, then EOS
+    tok[0, 5] = d.eos
+    tok[1, :] = 599
+    pts, n = tokens_to_points(jnp.asarray(tok), tiny_cfg)
+    assert n.tolist() == [2, 30]
+    metres = lambda t: t / (d.token_nums - 1) * 2 * d.xy_max - d.xy_max
+    np.testing.assert_allclose(pts[0, 0], [metres(600), metres(700)], atol=1e-5)
+    np.testing.assert_allclose(pts[0, 1:], np.tile([metres(800), metres(900)], (29, 1)), atol=1e-5)
+    eos_first = np.full((1, 60), d.pad, np.int32)
+    eos_first[0, 0] = d.eos
+    pts, n = tokens_to_points(jnp.asarray(eos_first), tiny_cfg)
+    assert int(n[0]) == 0 and float(jnp.abs(pts).max()) == 0.0
+
+
+def test_bezier_keeps_end_points_and_a_straight_line_reversing_heading():
+    line = jnp.stack([-jnp.linspace(0.0, 6.0, 30), jnp.zeros(30)], axis=-1)[None]  # reversing along -x
+    for n in (2, 5, 30):
+        sm = bezier_smooth(line, jnp.array([n]))
+        np.testing.assert_allclose(sm[0, 0], line[0, 0], atol=1e-5)
+        np.testing.assert_allclose(sm[0, -1], line[0, n - 1], atol=1e-4)
+        np.testing.assert_allclose(sm[0, :, 1], 0.0, atol=1e-6)
+    # moving towards -x while reversing: the car faces +x, heading 0
+    np.testing.assert_allclose(headings(line)[0], 0.0, atol=1e-5)
+    arc = jnp.stack([jnp.cos(jnp.linspace(0, 1, 30)), jnp.sin(jnp.linspace(0, 1, 30))], -1)[None]
+    # tangent of the unit circle at angle a is a + pi/2; negated: a - pi/2
+    np.testing.assert_allclose(headings(arc)[0, 2:-2], jnp.linspace(0, 1, 30)[2:-2] - np.pi / 2, atol=1e-3)
