@@ -34,6 +34,7 @@ The buffers `frustum`, `bev_*` and the unused ResNet `layer4` have no counterpar
 
 from __future__ import annotations
 
+import functools
 import math
 from typing import Any
 
@@ -127,10 +128,26 @@ def dummy_batch(cfg: Config, batch_size: int = 1) -> dict[str, jax.Array]:
     }
 
 
+def _init(cfg: Config, rng: jax.Array, batch_size: int) -> dict[str, Any]:
+    return ParkingModel(cfg).init({"params": rng}, dummy_batch(cfg, batch_size), train=False)
+
+
+@functools.lru_cache(maxsize=8)
+def _compiled_init(cfg: Config, batch_size: int, rng_aval):
+    # Initialisation is ~one RNG program per parameter; XLA's CPU backend at its default
+    # optimisation level takes minutes to compile those, and they run once. Level 0 compiles
+    # several times faster and the init still runs in well under a second.
+    lowered = jax.jit(_init, static_argnums=(0, 2)).lower(cfg, rng_aval, batch_size)
+    return lowered.compile(compiler_options={"xla_backend_optimization_level": 0})
+
+
 def init_variables(cfg: Config, rng: jax.Array, batch_size: int = 1) -> dict[str, Any]:
     """{'params': ..., 'batch_stats': ...} of a freshly initialised model. Jit-able (and
-    `jax.eval_shape`-able: nothing is allocated then)."""
-    return ParkingModel(cfg).init({"params": rng}, dummy_batch(cfg, batch_size), train=False)
+    `jax.eval_shape`-able: nothing is allocated then); called outside a trace it runs a cached
+    compilation tuned for a fast compile."""
+    if isinstance(rng, jax.core.Tracer):
+        return _init(cfg, rng, batch_size)
+    return _compiled_init(cfg, batch_size, jax.ShapeDtypeStruct(rng.shape, rng.dtype))(rng)
 
 
 # ----------------------------------------------------------------------------------------------
