@@ -1,0 +1,70 @@
+"""Padding rules, depthwise forms, the bilinear resize and the target heat map."""
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jparking.models.convs import depthwise_shifted, resize_bilinear, tf_static_padding, torch_padding
+from jparking.models.efficientnet import block_specs
+from jparking.models.target import target_heatmap
+
+
+def test_b4_static_padding_differs_from_tf_same_only_in_block_6():
+    _, blocks, s8_last, _ = block_specs("efficientnet-b4")
+    assert len(blocks) == 22 and s8_last == 9 and blocks[-1].out_ch == 160 and blocks[s8_last].out_ch == 56
+    size, differ = 128, []
+    for i, b in enumerate(blocks):
+        nominal = tf_static_padding(b.nominal_hw, b.kernel, b.stride)
+        actual = tf_static_padding((size, size), b.kernel, b.stride)
+        if nominal != actual:
+            differ.append((i, nominal[0], actual[0]))
+        size = -(-size // b.stride)
+    assert differ == [(6, (2, 2), (1, 2))]
+    _, blocks0, s8_0, _ = block_specs("efficientnet-b0")
+    assert len(blocks0) == 11 and blocks0[-1].out_ch == 112 and blocks0[s8_0].out_ch == 40
+
+
+def test_torch_padding_is_symmetric():
+    assert torch_padding(3) == ((1, 1), (1, 1)) and torch_padding(7) == ((3, 3), (3, 3))
+    assert torch_padding(3, 12) == ((12, 12), (12, 12))
+
+
+@pytest.mark.parametrize("k,s,pad", [(3, 1, ((1, 1), (1, 1))), (5, 2, ((2, 2), (2, 2))), (3, 2, ((0, 1), (0, 1))),
+                                     (5, 2, ((1, 2), (1, 2)))])
+def test_depthwise_shifted_equals_grouped_conv(k, s, pad):
+    rng = np.random.default_rng(0)
+    x = jnp.asarray(rng.normal(size=(2, 12, 12, 5)), jnp.float32)
+    w = jnp.asarray(rng.normal(size=(k, k, 1, 5)), jnp.float32)
+    ref = jax.lax.conv_general_dilated(x, w, (s, s), pad, dimension_numbers=("NHWC", "HWIO", "NHWC"),
+                                       feature_group_count=5, precision="highest")
+    np.testing.assert_allclose(depthwise_shifted(x, w[:, :, 0], s, pad), ref, atol=1e-4)
+
+
+def test_resize_matches_pytorch_bilinear_align_corners_false():
+    torch = pytest.importorskip("torch")
+    rng = np.random.default_rng(0)
+    x = rng.normal(size=(1, 3, 10, 7)).astype(np.float32)
+    for size in ((20, 14), (16, 9), (5, 4)):
+        want = torch.nn.functional.interpolate(torch.from_numpy(x), size=size, mode="bilinear",
+                                               align_corners=False).numpy()
+        got = resize_bilinear(jnp.asarray(x.transpose(0, 2, 3, 1)), size)
+        np.testing.assert_allclose(np.asarray(got).transpose(0, 3, 1, 2), want, atol=1e-5)
+
+
+def test_target_heatmap_square_noise_and_clipping(tiny_cfg):
+    m = tiny_cfg.model  # 50×50 cells of 0.4 m; r = int(1.4/0.4) = 3; jitter T = int(0.5/0.4) = 1
+    heat = np.asarray(target_heatmap(jnp.array([[0.1, 0.1], [-9.9, 9.9]]), m))
+    assert heat.shape == (2, 50, 50, 1)
+    xs, ys = np.nonzero(heat[0, :, :, 0])
+    assert (xs.min(), xs.max(), ys.min(), ys.max()) == (22, 28, 22, 28)  # cell 25 ± 3
+    xs, ys = np.nonzero(heat[1, :, :, 0])
+    assert (xs.min(), xs.max(), ys.min(), ys.max()) == (0, 3, 46, 49)  # clipped at the border
+    # jitter trunc(u·2T − T) with T = int(1.3/0.4) = 3 cells: offsets −2..2 (trunc toward zero)
+    m = dataclasses.replace(m, target_noise_threshold=1.3)
+    noisy = np.asarray(target_heatmap(jnp.zeros((512, 2)), m, jax.random.key(0)))
+    centres = np.stack([np.nonzero(h[:, :, 0].any(1))[0].mean() for h in noisy])
+    assert set(np.unique(centres)) == {23.0, 24.0, 25.0, 26.0, 27.0}
+    assert noisy.sum(axis=(1, 2, 3)).min() == 49
