@@ -14,6 +14,7 @@ from __future__ import annotations
 import multiprocessing
 import sys
 import time
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 from typing import Sequence
 
@@ -22,7 +23,7 @@ import numpy as np
 from jparking.config import Config
 from jparking.eval.closed_loop import EpisodeResult, EpisodeSpec, make_episodes, run_episodes
 from jparking.eval.metrics import mean_metrics, open_loop_metrics
-from jparking.eval.planners import ModelPlanner, make_planner
+from jparking.eval.planners import PLANNERS, ModelPlanner, make_planner
 from jparking.eval.report import build_report, write_report
 
 # Episodes per chunk (and per planner batch) for the model, and for the expert (which plans one
@@ -33,8 +34,8 @@ EXPERT_CHUNK = 2
 _WORKER: dict = {}
 
 
-def _init_worker(cfg: Config, kind: str, variables, batch: int, seed: int, frame_indices: frozenset) -> None:
-    _WORKER.update(cfg=cfg, planner=make_planner(kind, cfg, variables, batch, seed), frames=frame_indices)
+def _init_worker(cfg: Config, kind: str, variables, batch: int, frame_indices: frozenset) -> None:
+    _WORKER.update(cfg=cfg, planner=make_planner(kind, cfg, variables, batch), frames=frame_indices)
 
 
 def _run_chunk(specs: Sequence[EpisodeSpec]) -> list[EpisodeResult]:
@@ -45,11 +46,14 @@ def _run_chunk(specs: Sequence[EpisodeSpec]) -> list[EpisodeResult]:
 def run_closed_loop(cfg: Config, planner_kind: str, variables, specs: Sequence[EpisodeSpec], *,
                     workers: int = 1, gif_episodes: int = 2, progress: bool = True) -> list[EpisodeResult]:
     """Run `specs` and return their results in order, with frames for the first `gif_episodes`."""
+    if planner_kind not in PLANNERS:
+        raise ValueError(f"planner = {planner_kind!r}: expected one of {list(PLANNERS)}")
+    if planner_kind == "model" and variables is None:
+        raise ValueError("the model planner needs trained variables (give --workdir)")
     chunk = MODEL_CHUNK if planner_kind == "model" else EXPERT_CHUNK
     chunk = max(min(chunk, -(-len(specs) // max(workers, 1))), 1)
     chunks = [list(specs[i:i + chunk]) for i in range(0, len(specs), chunk)]
     frame_indices = frozenset(s.index for s in specs[:gif_episodes])
-    seed = cfg.eval.seed
     bar = None
     if progress:
         from tqdm import tqdm
@@ -57,7 +61,7 @@ def run_closed_loop(cfg: Config, planner_kind: str, variables, specs: Sequence[E
     results: list[EpisodeResult] = []
     try:
         if workers <= 1 or len(chunks) == 1:
-            _init_worker(cfg, planner_kind, variables, chunk, seed, frame_indices)
+            _init_worker(cfg, planner_kind, variables, chunk, frame_indices)
             for c in chunks:
                 results.extend(_run_chunk(c))
                 if bar is not None:
@@ -66,10 +70,13 @@ def run_closed_loop(cfg: Config, planner_kind: str, variables, specs: Sequence[E
             if variables is not None:  # ship host arrays, not device buffers, to the workers
                 import jax
                 variables = jax.device_get(variables)
-            ctx = multiprocessing.get_context("spawn")
-            with ctx.Pool(min(workers, len(chunks)), initializer=_init_worker,
-                          initargs=(cfg, planner_kind, variables, chunk, seed, frame_indices)) as pool:
-                for got in pool.imap_unordered(_run_chunk, chunks):
+            # 'spawn': JAX is not fork-safe. An executor (unlike multiprocessing.Pool) fails with
+            # BrokenProcessPool when a worker's start-up fails, instead of respawning it forever.
+            with ProcessPoolExecutor(min(workers, len(chunks)), mp_context=multiprocessing.get_context("spawn"),
+                                     initializer=_init_worker,
+                                     initargs=(cfg, planner_kind, variables, chunk, frame_indices)) as pool:
+                for fut in as_completed([pool.submit(_run_chunk, c) for c in chunks]):
+                    got = fut.result()
                     results.extend(got)
                     if bar is not None:
                         bar.update(len(got))

@@ -92,7 +92,7 @@ class ExpertPlanner:
     name = "expert"
     needs_images = False
 
-    def __init__(self, sim_cfg: SimConfig, seed: int = 0):
+    def __init__(self, sim_cfg: SimConfig):
         self.sim_cfg = expert_sim_config(sim_cfg)
 
     def plan(self, observations: Sequence[Observation]) -> list[Plan | None]:
@@ -192,12 +192,12 @@ class ModelPlanner:
 PLANNERS = ("model", "expert")
 
 
-def make_planner(kind: str, cfg: Config, variables=None, batch_size: int = 1, seed: int = 0) -> Planner:
+def make_planner(kind: str, cfg: Config, variables=None, batch_size: int = 1) -> Planner:
     """Build a planner by name: "model" (needs `variables`) or "expert"."""
     if kind == "model":
         if variables is None:
             raise ValueError("--planner model needs trained variables (give --workdir)")
         return ModelPlanner(cfg, variables, batch_size)
     if kind == "expert":
-        return ExpertPlanner(cfg.sim, seed)
+        return ExpertPlanner(cfg.sim)
     raise ValueError(f"planner = {kind!r}: expected one of {list(PLANNERS)}")

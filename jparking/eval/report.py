@@ -68,7 +68,7 @@ def markdown(report: dict) -> str:
     meta = report["meta"]
     lines = [f"# Closed-loop evaluation: {meta.get('planner', '?')} planner", ""]
     for key in ("checkpoint", "config", "seed", "episodes", "scenes", "timeout_s"):
-        if key in meta:
+        if meta.get(key) is not None:
             lines.append(f"- {key}: {meta[key]}")
     lines += ["", "## Table I: closed loop by scene", "",
               "| Scene | " + " | ".join(c[1] for c in COLUMNS) + " |",
@@ -118,7 +118,7 @@ def draw_bev(ax, result: EpisodeResult, cfg: Config, expert_path: np.ndarray | N
         ax.add_patch(Polygon(_box_corners(box.center, box.yaw, box.length, box.width), closed=True,
                              fc="0.35", ec="0.1", lw=0.5))
     if expert_path is not None and len(expert_path):
-        ax.plot(expert_path[:, 0], expert_path[:, 1], "--", color="tab:green", lw=1.2, label="expert")
+        ax.plot(expert_path[:, 0], expert_path[:, 1], "--", color="tab:green", lw=1.2, label="expert", zorder=4)
     plans = [p for t, p in result.plans if upto is None or t <= upto + 1e-9]
     for k, p in enumerate(plans):
         last = k == len(plans) - 1
@@ -128,7 +128,7 @@ def draw_bev(ax, result: EpisodeResult, cfg: Config, expert_path: np.ndarray | N
     if upto is not None:
         n = max(int(round(upto * 10.0)) + 1, 1)  # the trace is at TRACE_HZ = 10
         driven = driven[:n]
-    ax.plot(driven[:, 0], driven[:, 1], "-", color="tab:blue", lw=1.8, label="driven")
+    ax.plot(driven[:, 0], driven[:, 1], "-", color="tab:blue", lw=1.8, label="driven", zorder=3)
     pose = driven[-1] if car_pose is None else car_pose
     ax.add_patch(Polygon(np.asarray(footprint(pose[0], pose[1], pose[2], cfg.sim)), closed=True, fill=False,
                          ec="tab:blue", lw=1.2))

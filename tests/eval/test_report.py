@@ -1,7 +1,6 @@
 """evaluate.py end to end on the tiny config: report files, and clear errors for bad runs."""
 
 import json
-import math
 from pathlib import Path
 
 import jax
@@ -15,6 +14,7 @@ from jparking.eval.closed_loop import EpisodeSpec, run_episodes
 from jparking.eval.planners import StraightLinePlanner
 from jparking.eval.report import build_report, markdown, write_report
 from jparking.sim.scene import generate_scene
+from _datasets import write_small_dataset
 
 TINY = "configs/tiny.yaml"
 KEYS = {"psr", "nsr", "pvr", "collision_rate", "timeout_rate", "ape_m", "aoe_deg", "apt_s", "aps", "episodes"}
@@ -33,6 +33,7 @@ def run_dir(tmp_path_factory):
     ck.save_latest(1, init_variables(cfg, jax.random.key(0)), {"step": np.int32(1)}, {"epoch": 0, "step": 1})
     ck.wait()
     ck.close()
+    write_small_dataset(wd / "data")  # the run's own dataset: <workdir>/data (data.data_dir "")
     return wd
 
 
@@ -67,11 +68,13 @@ def test_evaluate_model_run_writes_the_report(run_dir, tmp_path):
     out = tmp_path / "eval"
     rc = evaluate.main(["--workdir", str(run_dir), "--checkpoint", "latest", "--episodes", "2", "--scenes", "A,B",
                         "--timeout", "2", "--workers", "1", "--gif-episodes", "1", "--no-progress",
-                        "--out", str(out)])
+                        "--open-loop", "--out", str(out)])
     assert rc == 0
     rep = _check_report(out, 2)
     assert set(rep["scenes"]) == {"A", "B"} and rep["meta"]["planner"] == "model"
     assert (out / "episodes.gif").is_file()
+    assert rep["open_loop"]["samples"] == 10 and set(rep["open_loop"]) == {"l2", "hausdorff", "fourier", "samples"}
+    assert "Table II" in (out / "report.md").read_text()
 
 
 def test_bad_checkpoint_path_is_a_clear_error(tmp_path, capsys):
