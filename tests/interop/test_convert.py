@@ -1,0 +1,232 @@
+"""The converter: names and shapes against the reference, round trips, errors, files and runs."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from conftest import REFERENCE_DIR, ROOT, VARIANTS, jparking_config
+from jparking.interop.convert import (PREFIX, ConversionError, _bn_modules, from_reference, load_backbone_weights,
+                                      reference_layout, to_torch_state_dict, torch_module_path)
+
+SHAPES = ("b4", "b0", "b4_depth", "b4_gru")
+
+
+def reference_shapes(name: str) -> dict[str, list[int]]:
+    return json.loads((REFERENCE_DIR / f"parkinge2e_{name}.shapes.json").read_text())["state_dict"]
+
+
+def test_module_path_rule():
+    assert torch_module_path(("lss_bev_model", "cam_encoder", "feature_layer_1_0", "convs_4_1")) == \
+        ["lss_bev_model", "cam_encoder", "feature_layer_1", "0", "convs", "4", "1"]
+    assert torch_module_path(("feature_layer_2", "conv_3")) == ["feature_layer_2", "conv", "3"]
+    assert torch_module_path(("backbone", "_blocks_12", "_bn0")) == ["backbone", "_blocks", "12", "_bn0"]
+    assert torch_module_path(("image_res_encoder", "layer2_0", "downsample_1")) == \
+        ["image_res_encoder", "layer2", "0", "downsample", "1"]
+
+
+@pytest.mark.parametrize("name", SHAPES)
+def test_layout_names_every_reference_tensor(name):
+    """Every jparking leaf maps to a reference key of the right shape, and the used reference
+    keys are exactly those (the rest: buffers, num_batches_tracked, layer4)."""
+    cfg = jparking_config(name)
+    leaves = reference_layout(cfg)
+    ref = reference_shapes(name)
+    ours = {leaf.key: list(leaf.torch_shape) for leaf in leaves}
+    assert all(ref.get(k) == s for k, s in ours.items()), [k for k, s in ours.items() if ref.get(k) != s][:10]
+    rest = {k for k in ref if k not in ours}
+    bn = _bn_modules(leaves)
+    odd = [k for k in rest if not (k.rsplit(".", 1)[-1] in ("frustum", "bev_res", "bev_start_pos", "bev_dim")
+                                   or ".layer4." in k
+                                   or (k.endswith(".num_batches_tracked") and k.rsplit(".", 1)[0] in bn))]
+    assert not odd, odd
+
+
+def test_oracle_state_dict_is_the_reference_layout():
+    """The parity oracle has exactly the reference's keys, in order, with its shapes and totals."""
+    pytest.importorskip("torch")
+    pytest.importorskip("efficientnet_pytorch")
+    from torch_reference import ParkingModel, RefConfig
+
+    for name in SHAPES:
+        model = ParkingModel(RefConfig(**VARIANTS[name][0]))
+        ref = json.loads((REFERENCE_DIR / f"parkinge2e_{name}.shapes.json").read_text())
+        got = {k: list(v.shape) for k, v in model.state_dict().items()}
+        assert list(got) == list(ref["state_dict"]) and got == ref["state_dict"], name
+        assert sum(p.numel() for p in model.parameters()) == ref["parameters_total"], name
+
+
+def test_round_trip_reference_to_jparking_and_back(b0_oracle_sd, b0_cfg):
+    variables, report = from_reference(b0_oracle_sd, b0_cfg)
+    assert report.converted == len({leaf.key for leaf in reference_layout(b0_cfg)})
+    back = to_torch_state_dict(variables, b0_cfg)
+    assert list(back) == list(b0_oracle_sd) or set(back) == set(b0_oracle_sd)
+    for key, want in b0_oracle_sd.items():
+        if key.endswith("num_batches_tracked") or ".layer4." in key:
+            continue  # not kept (layer4 comes back as zeros)
+        np.testing.assert_array_equal(back[key], want.numpy(), err_msg=key)
+    # and the Lightning prefix is accepted
+    prefixed = {PREFIX + k: v for k, v in b0_oracle_sd.items()}
+    prefixed["loss_func.dummy"] = b0_oracle_sd["lss_bev_model.bev_res"]  # other Lightning modules are ignored
+    again, _ = from_reference(prefixed, b0_cfg)
+    np.testing.assert_array_equal(again["params"]["bev_query"]["pos_embed"], variables["params"]["bev_query"]["pos_embed"])
+
+
+def test_qkv_split_order(b0_oracle_sd, b0_cfg):
+    variables, _ = from_reference(b0_oracle_sd, b0_cfg)
+    w = b0_oracle_sd["trajectory_decoder.tf_decoder.layers.1.multihead_attn.in_proj_weight"].numpy()
+    b = b0_oracle_sd["trajectory_decoder.tf_decoder.layers.1.multihead_attn.in_proj_bias"].numpy()
+    attn = variables["params"]["trajectory_decoder"]["tf_decoder"]["layers_1"]["multihead_attn"]
+    for i, name in enumerate(("q_proj", "k_proj", "v_proj")):
+        np.testing.assert_array_equal(attn[name]["kernel"], w[256 * i:256 * (i + 1)].T)
+        np.testing.assert_array_equal(attn[name]["bias"], b[256 * i:256 * (i + 1)])
+
+
+def _error(sd, cfg) -> str:
+    with pytest.raises(ConversionError) as e:
+        from_reference(sd, cfg)
+    return str(e.value)
+
+
+def test_mismatched_frustum_names_the_config_field(b0_oracle_sd, b0_cfg):
+    # the checkpoint was made for 64×64 images; the config says 128×128
+    cfg = jparking_config("b0", (128, 128))
+    msg = _error(b0_oracle_sd, cfg)
+    assert "data.image_size" in msg and "frustum" in msg
+    sd = dict(b0_oracle_sd)
+    sd["lss_bev_model.frustum"] = sd["lss_bev_model.frustum"][:40]  # other depth bins
+    assert "model.d_bound" in _error(sd, b0_cfg)
+
+
+@pytest.mark.parametrize("buffer,value,field", [
+    ("bev_res", [0.2, 0.1, 20.0], "model.bev_x_bound"),
+    ("bev_start_pos", [-9.95, -4.95, 0.0], "model.bev_y_bound"),
+    ("bev_dim", [200, 200, 2], "model.bev_z_bound"),
+])
+def test_mismatched_bev_grid_names_the_config_field(b0_oracle_sd, b0_cfg, buffer, value, field):
+    import torch
+
+    sd = dict(b0_oracle_sd)
+    sd[f"lss_bev_model.{buffer}"] = torch.tensor(value, dtype=sd[f"lss_bev_model.{buffer}"].dtype)
+    msg = _error(sd, b0_cfg)
+    assert field in msg and buffer in msg, msg
+
+
+def test_missing_unexpected_and_misshaped_keys_are_listed(b0_oracle_sd, b0_cfg):
+    import torch
+
+    sd = dict(b0_oracle_sd)
+    del sd["trajectory_decoder.output.bias"]
+    del sd["lss_bev_model.cam_encoder.backbone._blocks.3._bn1.running_var"]
+    sd["bev_query.extra.weight"] = torch.zeros(3)
+    sd["image_res_encoder.conv1.weight"] = torch.zeros(64, 32, 7, 7)
+    msg = _error(sd, b0_cfg)
+    assert "2 missing" in msg and "trajectory_decoder.output.bias" in msg
+    assert "lss_bev_model.cam_encoder.backbone._blocks.3._bn1.running_var" in msg
+    assert "1 unexpected" in msg and "bev_query.extra.weight" in msg
+    assert "1 mis-shaped" in msg and "image_res_encoder.conv1.weight [64, 32, 7, 7] (expected [64, 64, 7, 7])" in msg
+
+
+def test_missing_buffer_is_an_error(b0_oracle_sd, b0_cfg):
+    sd = dict(b0_oracle_sd)
+    del sd["lss_bev_model.bev_dim"]
+    assert "lss_bev_model.bev_dim" in _error(sd, b0_cfg)
+
+
+def test_other_variant_gets_a_hint(b0_oracle_sd):
+    msg = _error(b0_oracle_sd, jparking_config("b4", (64, 64)))
+    assert "--set model.backbone=efficientnet-b0" in msg
+
+
+def test_plus_fusion_skips_bev_query(b0_oracle_sd):
+    from jparking.config import load_config
+
+    cfg = load_config(ROOT / "configs" / "parkinge2e.yaml", ["model.backbone=efficientnet-b0",
+                                                             "model.fusion_method=plus", "data.image_size=[64,64]"])
+    variables, report = from_reference(b0_oracle_sd, cfg)
+    assert "bev_query" not in variables["params"]
+    assert any("bev_query" in r for r in report.skipped)
+
+
+def test_scaled_backbone_is_refused(b0_oracle_sd):
+    from jparking.config import load_config
+
+    cfg = load_config("configs/tiny.yaml")
+    with pytest.raises(ConversionError, match="backbone_width_scale"):
+        from_reference(b0_oracle_sd, cfg)
+
+
+# ---------------------------------------------------------------------------------------------- files
+
+
+def test_cli_lightning_checkpoint_to_run_and_back(tmp_path, b0_oracle_sd, b0_cfg):
+    """convert → a run directory that load_for_inference reads; --to-torch writes it back."""
+    import torch
+
+    from jparking.config import save_config
+    from jparking.interop.convert import main, read_state_dict
+    from jparking.train.checkpoint import load_for_inference
+
+    ckpt = tmp_path / "ref.ckpt"
+    torch.save({"epoch": 3, "state_dict": {PREFIX + k: v for k, v in b0_oracle_sd.items()}}, ckpt)
+    save_config(b0_cfg, tmp_path / "b0.yaml")
+    out = tmp_path / "run"
+    assert main(["--torch-ckpt", str(ckpt), "--config", str(tmp_path / "b0.yaml"), "--out", str(out)]) == 0
+    cfg, variables = load_for_inference(out, "latest")
+    assert cfg == b0_cfg
+    want, _ = from_reference(b0_oracle_sd, b0_cfg)
+    np.testing.assert_array_equal(np.asarray(variables["batch_stats"]["image_res_encoder"]["bn1"]["var"]),
+                                  want["batch_stats"]["image_res_encoder"]["bn1"]["var"])
+    # a second conversion into the same directory is refused
+    assert main(["--torch-ckpt", str(ckpt), "--config", str(tmp_path / "b0.yaml"), "--out", str(out)]) == 2
+    # back to a reference .ckpt
+    assert main(["--to-torch", "--workdir", str(out), "--checkpoint", "latest", "--out", str(tmp_path / "back.ckpt")]) == 0
+    back = read_state_dict(tmp_path / "back.ckpt")
+    assert set(back) == {PREFIX + k for k in b0_oracle_sd}
+    key = "trajectory_decoder.tf_decoder.layers.0.self_attn.in_proj_weight"
+    np.testing.assert_array_equal(back[PREFIX + key].numpy(), b0_oracle_sd[key].numpy())
+    # a strict load into the oracle accepts it
+    from conftest import oracle
+    oracle("b0", (64, 64), seed=5).load_state_dict({k[len(PREFIX):]: v for k, v in back.items()}, strict=True)
+
+
+def test_cli_errors(tmp_path, capsys):
+    from jparking.interop.convert import main
+
+    assert main(["--torch-ckpt", str(tmp_path / "nope.ckpt"), "--out", str(tmp_path / "o")]) == 2
+    assert "no such checkpoint file" in capsys.readouterr().err
+    (tmp_path / "junk.ckpt").write_bytes(b"not a pickle")
+    assert main(["--torch-ckpt", str(tmp_path / "junk.ckpt"), "--out", str(tmp_path / "o")]) == 2
+    assert "not a readable PyTorch checkpoint" in capsys.readouterr().err
+
+
+# ---------------------------------------------------------------------------------------------- backbone
+
+
+def test_efficientnet_imagenet_weights_into_the_backbone(tmp_path, b0_cfg):
+    """An efficientnet_pytorch state dict file (as its released ImageNet weights) fills the backbone;
+    the blocks past the truncation and the classifier head are skipped."""
+    torch = pytest.importorskip("torch")
+    pytest.importorskip("efficientnet_pytorch")
+    import jax
+    from efficientnet_pytorch import EfficientNet
+
+    from jparking.models import init_variables
+
+    net = EfficientNet.from_name("efficientnet-b0")
+    torch.save(net.state_dict(), tmp_path / "efficientnet-b0.pth")
+    base = init_variables(b0_cfg, jax.random.PRNGKey(0))
+    loaded, report = load_backbone_weights(base, tmp_path / "efficientnet-b0.pth", b0_cfg)
+    bb = loaded["params"]["lss_bev_model"]["cam_encoder"]["backbone"]
+    np.testing.assert_array_equal(bb["_blocks_4"]["_depthwise_conv"]["kernel"],
+                                  net._blocks[4]._depthwise_conv.weight.detach().numpy().transpose(2, 3, 1, 0))
+    np.testing.assert_array_equal(loaded["batch_stats"]["lss_bev_model"]["cam_encoder"]["backbone"]["_bn0"]["var"],
+                                  net._bn0.running_var.numpy())
+    # everything else is untouched
+    np.testing.assert_array_equal(loaded["params"]["bev_query"]["pos_embed"], base["params"]["bev_query"]["pos_embed"])
+    assert any("past block 10" in r for r in report.skipped) and any("classifier" in r for r in report.skipped)
+    # B4 weights for a B0 config: an error that names the backbone
+    with pytest.raises(ConversionError, match="model.backbone = efficientnet-b0"):
+        load_backbone_weights(base, EfficientNet.from_name("efficientnet-b4").state_dict(), b0_cfg)
