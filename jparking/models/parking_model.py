@@ -164,13 +164,15 @@ class PlanOutput:
     headings: jax.Array  # (B, P) float32 radians: the negated tangent (the car reverses)
 
 
-def greedy_decode(variables, cfg: Config, memory: jax.Array, use_cache: bool = True) -> DecodeResult:
+def greedy_decode(variables, cfg: Config, memory: jax.Array, use_cache: bool = True,
+                  return_logits: bool = True) -> DecodeResult:
     """Greedy decoding of the trajectory tokens from decoder memory (B, S, E) (see
-    `ParkingModel.memory`). `variables` is the whole model's; jit-able."""
+    `ParkingModel.memory`). `variables` is the whole model's; jit-able. `use_cache=False`
+    re-runs the whole padded sequence every step (the reference's way)."""
     d = cfg.data
     return _td.greedy_decode(TrajectoryDecoder(**decoder_fields(cfg)), variables["params"]["trajectory_decoder"],
                              memory, bos=d.bos, eos=d.eos, max_tokens=d.item_number * d.num_points,
-                             use_cache=use_cache)
+                             use_cache=use_cache, return_logits=return_logits)
 
 
 def tokens_to_points(tokens_bt: jax.Array, cfg: Config) -> tuple[jax.Array, jax.Array]:
@@ -236,7 +238,7 @@ def make_plan_fn(cfg: Config, use_cache: bool = True):
             num_valid = jnp.full((b,), p, jnp.int32)
         else:
             memory = memory_from_fused(fused, cfg.model.memory_layout)
-            tokens = greedy_decode(variables, cfg, memory, use_cache).tokens
+            tokens = greedy_decode(variables, cfg, memory, use_cache, return_logits=False).tokens
             raw, num_valid = tokens_to_points(tokens, cfg)
         smooth = bezier_smooth(raw.astype(jnp.float32), num_valid)
         return PlanOutput(tokens, raw.astype(jnp.float32), num_valid, smooth, headings(smooth))

@@ -95,25 +95,27 @@ class TrajectoryDecoder(nn.Module):
 @flax.struct.dataclass
 class DecodeResult:
     tokens: jax.Array  # (B, max_tokens) int32 greedy tokens after BOS; PAD after EOS
-    logits: jax.Array  # (B, max_tokens, V) float32: logits that produced each token (0 after `steps`)
+    logits: jax.Array | None  # (B, max_tokens, V) float32: logits that produced each token (0 after `steps`)
     steps: jax.Array  # () int32: decoding steps run
 
 
 def greedy_decode(decoder: TrajectoryDecoder, params, memory_bse: jax.Array, *, bos: int, eos: int,
-                  max_tokens: int, use_cache: bool = True) -> DecodeResult:
+                  max_tokens: int, use_cache: bool = True, return_logits: bool = True) -> DecodeResult:
     """Greedy decoding from [BOS] in one `lax.while_loop`; stops when every row has emitted EOS
-    or `max_tokens` tokens are out. Rows that have ended emit PAD. Jit-able."""
+    or `max_tokens` tokens are out. Rows that have ended emit PAD. Jit-able.
+    `return_logits=False` leaves `logits` None (saves a (B, max_tokens, V) buffer per step)."""
     b = memory_bse.shape[0]
     pad, v = decoder.pad, decoder.vocab_size
     variables = {"params": params}
     tokens0 = jnp.full((b, max_tokens), pad, jnp.int32)
-    logits0 = jnp.zeros((b, max_tokens, v), jnp.float32)
+    logits0 = jnp.zeros((b, max_tokens if return_logits else 0, v), jnp.float32)
     done0 = jnp.zeros((b,), bool)
 
     def emit(step, last_bv, tokens, logits, done):
         tok = jnp.where(done, pad, jnp.argmax(last_bv, axis=-1).astype(jnp.int32))
         tokens = jax.lax.dynamic_update_slice_in_dim(tokens, tok[:, None], step, axis=1)
-        logits = jax.lax.dynamic_update_slice_in_dim(logits, last_bv[:, None], step, axis=1)
+        if return_logits:
+            logits = jax.lax.dynamic_update_slice_in_dim(logits, last_bv[:, None], step, axis=1)
         return tok, tokens, logits, done | (tok == eos)
 
     def cond(state):
@@ -146,4 +148,4 @@ def greedy_decode(decoder: TrajectoryDecoder, params, memory_bse: jax.Array, *, 
 
         state = (jnp.zeros((), jnp.int32), seq0, tokens0, logits0, done0)
         step, _, tokens, logits, _ = jax.lax.while_loop(cond, body, state)
-    return DecodeResult(tokens, logits, step)
+    return DecodeResult(tokens, logits if return_logits else None, step)

@@ -39,21 +39,22 @@ _NEG = jnp.finfo(jnp.float32).min
 
 @flax.struct.dataclass
 class KVCache:
-    """Decoder state for incremental decoding (all layers stacked on the leading axis)."""
+    """Decoder state for incremental decoding: one array per layer (tuples of length L), so a
+    step updates each layer's keys in place instead of restacking them."""
 
-    self_k: jax.Array  # (L, B, T_max, H, K)
-    self_v: jax.Array  # (L, B, T_max, H, K)
-    cross_k: jax.Array  # (L, B, S, H, K)
-    cross_v: jax.Array  # (L, B, S, H, K)
+    self_k: tuple[jax.Array, ...]  # L × (B, T_max, H, K)
+    self_v: tuple[jax.Array, ...]  # L × (B, T_max, H, K)
+    cross_k: tuple[jax.Array, ...]  # L × (B, S, H, K)
+    cross_v: tuple[jax.Array, ...]  # L × (B, S, H, K)
     key_valid: jax.Array  # (B, T_max) bool: position written and its token is not PAD
     index: jax.Array  # () int32: positions written so far
 
     @classmethod
     def zeros(cls, layers: int, batch: int, capacity: int, memory_len: int, heads: int, head_dim: int,
               dtype: Any = jnp.float32) -> "KVCache":
-        kv = jnp.zeros((layers, batch, capacity, heads, head_dim), dtype)
-        mem = jnp.zeros((layers, batch, memory_len, heads, head_dim), dtype)
-        return cls(kv, kv, mem, mem, jnp.zeros((batch, capacity), bool), jnp.zeros((), jnp.int32))
+        kv = lambda n: tuple(jnp.zeros((batch, n, heads, head_dim), dtype) for _ in range(layers))
+        return cls(kv(capacity), kv(capacity), kv(memory_len), kv(memory_len),
+                   jnp.zeros((batch, capacity), bool), jnp.zeros((), jnp.int32))
 
 
 class MultiHeadAttention(nn.Module):
@@ -176,5 +177,4 @@ class TransformerDecoder(nn.Module):
             x_bte, lc = layer(x_bte, memory_bse, self_mask, train, lc)
             for k in new:
                 new[k].append(lc[k])
-        stacked = {k: jnp.stack(v) for k, v in new.items()}
-        return x_bte, cache.replace(index=cache.index + x_bte.shape[1], **stacked)
+        return x_bte, cache.replace(index=cache.index + x_bte.shape[1], **{k: tuple(v) for k, v in new.items()})
