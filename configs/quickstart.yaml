@@ -1,10 +1,14 @@
 # The main job on a laptop CPU: synthetic data -> train -> closed-loop evaluation.
 #   python -m jparking.quickstart            (writes runs/quickstart; run again to continue)
 # Same architecture as the paper, every size shrunk to train in minutes on 2 cores; the world is
-# rendered at 192x108 (the reference rig's cameras, rescaled) and fed to the network at 64x112.
+# rendered at 192x108 (the reference rig's cameras, rescaled) and fed to the network at 48x96.
+# Measured costs that shaped it: the BEV encoders at 128x128 took ~3/4 of a training step, so
+# the BEV grid is 0.4 m (50x50) encoded at 64x64, and the decoder reads the 16 fused cells as
+# memory tokens (memory_layout: cells) so that it can be 64 wide.
 data:
   source: synthetic
-  image_size: [64, 112]
+  image_size: [48, 96]
+  frame_step: 2
   num_workers: 2
 model:
   backbone: efficientnet-b0
@@ -13,21 +17,22 @@ model:
   bev_channels: 16
   aspp_channels: 8
   aspp_rates: [2, 4, 6]
-  bev_x_bound: [-10.0, 10.0, 0.2]
-  bev_y_bound: [-10.0, 10.0, 0.2]
+  bev_x_bound: [-10.0, 10.0, 0.4]
+  bev_y_bound: [-10.0, 10.0, 0.4]
   d_bound: [0.5, 12.5, 0.5]
-  bev_encoder_size: 128
+  bev_encoder_size: 64
   bev_encoder_channels: [16, 32, 64]
   query_en_dim: 64
   query_en_heads: 4
   query_en_layers: 1
   query_en_ff: 128
+  memory_layout: cells
   tf_de_dim: 64
   tf_de_heads: 4
   tf_de_layers: 2
   tf_de_ff: 256
 train:
-  epochs: 6
+  epochs: 8
   batch_size: 16
   learning_rate: 1.0e-3
   val_every_epochs: 2
@@ -40,4 +45,5 @@ sim:
   workers: 2
 eval:
   episodes: 30
-  workers: 2
+  # One process: each extra worker would compile the network again on 2 cores.
+  workers: 1

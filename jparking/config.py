@@ -47,6 +47,9 @@ class DataConfig:
     image_size: tuple[int, int] = (256, 256)
     # Ground-truth waypoint k of frame j is frame min(j + stride*(1+k), last).
     traj_downsample_stride: int = 3
+    # Make a sample of every k-th frame of a task only (1: every frame, as the reference). The
+    # waypoints still come from every frame; neighbouring frames 10 cm apart are near-duplicates.
+    frame_step: int = 1
     # Waypoints per sample (reference `autoregressive_points`).
     num_points: int = 30
     # Items per waypoint in the token sequence: 2 = (x, y), 3 = (x, y, progress).
@@ -68,7 +71,7 @@ class DataConfig:
     on_bad_sample: Literal["skip", "error"] = "skip"
 
     def __post_init__(self):
-        _positive(self, "traj_downsample_stride", "num_points", "token_nums")
+        _positive(self, "traj_downsample_stride", "num_points", "token_nums", "frame_step")
         _nonnegative(self, "num_workers", "prefetch_buffer")
         _in(self, "item_number", (2, 3))
         if self.append_token != 3:

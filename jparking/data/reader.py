@@ -136,7 +136,7 @@ def read_task(task: Path, cfg: DataConfig) -> tuple[list[Sample], list[Skip]]:
     left = task.name.endswith("_left")
     last = n - 1
     samples, skips = [], []
-    for j in range(n):
+    for j in range(0, n, cfg.frame_step):
         frames = np.minimum(j + cfg.traj_downsample_stride * (1 + np.arange(cfg.num_points)), last)
         reach = np.nonzero(frames == last)[0]
         num_valid = int(reach[0]) + 1 if reach.size else cfg.num_points

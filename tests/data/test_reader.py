@@ -165,3 +165,12 @@ def test_inspect_cli(small_dataset):
     (_task(small_dataset) / "rgb_front" / "0001.png").unlink()
     r = _inspect(small_dataset)
     assert r.returncode == 1 and "missing image rgb_front/0001.png" in r.stdout
+
+
+def test_frame_step_keeps_every_kth_frame(small_dataset):
+    every, _ = scan_split(small_dataset, "train", DataConfig())
+    third, _ = scan_split(small_dataset, "train", DataConfig(frame_step=3))
+    assert [(s.task_dir, s.frame) for s in third] == [(s.task_dir, s.frame) for s in every if s.frame % 3 == 0]
+    same = {(s.task_dir, s.frame): s for s in every}
+    for s in third:  # waypoints still come from every frame
+        np.testing.assert_array_equal(s.tokens, same[(s.task_dir, s.frame)].tokens)
