@@ -1,0 +1,89 @@
+"""Training throughput: samples/s of the jitted train step (forward, backward, Adam update).
+
+    python benchmarks/bench_train.py [--config configs/tiny.yaml] [--batch 16] [--steps 5] [--out r.json]
+
+Random weights and a synthetic batch with the reference rig's cameras (so the splat spreads
+points as real data does), the batch resident on the device: this is the step the training loop
+runs, without the input pipeline (benchmarks/bench_pipeline.py measures that). Reports the
+compile time and the median step time over --steps runs after one warm-up step.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import time
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+
+def synthetic_batch(cfg, batch: int, rng: np.random.Generator) -> dict:
+    from jparking import geometry, tokens
+
+    h, w = cfg.data.image_size
+    k, v2c, _ = geometry.camera_matrices(geometry.REFERENCE_CAMERA_CONFIG, (h, w))
+    pts = np.cumsum(rng.normal(-0.3, 0.1, (batch, cfg.data.num_points, 2)), axis=1).astype(np.float32)
+    seq = np.stack([tokens.make_sequence(p, cfg.data.num_points, token_nums=cfg.data.token_nums,
+                                         xy_max=cfg.data.xy_max) for p in pts])
+    return {
+        "images": rng.normal(size=(batch, 4, h, w, 3)).astype(np.float32),
+        "intrinsics": np.broadcast_to(k, (batch, 4, 3, 3)).astype(np.float32),
+        "extrinsics": np.broadcast_to(v2c, (batch, 4, 4, 4)).astype(np.float32),
+        "target": pts[:, -1].copy(),
+        "tokens": seq.astype(np.int32),
+        "points": pts,
+        "num_points": np.full((batch,), cfg.data.num_points, np.int32),
+    }
+
+
+def measure(config: str, batch: int, steps: int, sets=()) -> dict:
+    from jparking.config import load_config
+    from jparking.models import ParkingModel, init_variables
+    from jparking.train.optim import make_optimizer
+    from jparking.train.trainer import TrainState, make_train_step
+
+    cfg = load_config(config, [f"train.batch_size={batch}", *sets])
+    model = ParkingModel(cfg)
+    tx = make_optimizer(cfg.train, 100)
+    v = init_variables(cfg, jax.random.PRNGKey(0))
+    state = TrainState(step=jnp.zeros((), jnp.int32), params=v["params"], batch_stats=v["batch_stats"],
+                       opt_state=tx.init(v["params"]), rng=jax.random.PRNGKey(1))
+    b = jax.device_put(synthetic_batch(cfg, batch, np.random.default_rng(0)))
+    t0 = time.perf_counter()
+    step = jax.jit(make_train_step(cfg, model, tx), donate_argnums=0).lower(state, b).compile()
+    compile_s = time.perf_counter() - t0
+    state, m = step(state, b)
+    jax.block_until_ready(m)
+    times = []
+    for _ in range(steps):
+        t = time.perf_counter()
+        state, m = step(state, b)
+        jax.block_until_ready(m)
+        times.append(time.perf_counter() - t)
+    med = statistics.median(times)
+    return {"config": config, "batch": batch, "compile_s": round(compile_s, 1), "step_s": round(med, 4),
+            "samples_per_s": round(batch / med, 2), "backend": jax.default_backend(),
+            "device": str(jax.devices()[0].device_kind), "loss": float(m["loss"])}
+
+
+def main(argv=None) -> dict:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--config", default="configs/tiny.yaml")
+    ap.add_argument("--batch", type=int, default=16)
+    ap.add_argument("--steps", type=int, default=5)
+    ap.add_argument("--set", action="append", default=[])
+    ap.add_argument("--out", default=None)
+    args = ap.parse_args(argv)
+    res = measure(args.config, args.batch, args.steps, args.set)
+    print(json.dumps(res, indent=1))
+    if args.out:
+        Path(args.out).write_text(json.dumps(res, indent=1))
+    return res
+
+
+if __name__ == "__main__":
+    main()
