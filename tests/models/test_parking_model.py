@@ -33,8 +33,9 @@ def test_full_size_train_forward_shapes(overrides, key, shape):
     assert _shapes(new_vars["batch_stats"]) == _shapes(variables["batch_stats"])
 
 
-def test_full_size_plan_shapes():
-    cfg = load_config(ROOT / "configs" / "parkinge2e.yaml")
+@pytest.mark.parametrize("overrides", [[], ["model.decoder_method=gru"]])
+def test_full_size_plan_shapes(overrides):
+    cfg = load_config(ROOT / "configs" / "parkinge2e.yaml", overrides)
     variables = jax.eval_shape(lambda r: init_variables(cfg, r), jax.random.key(0))
     b = jax.eval_shape(lambda: dummy_batch(cfg, 3))
     res = jax.eval_shape(make_plan_fn(cfg), variables, b["images"], b["intrinsics"], b["extrinsics"], b["target"])
