@@ -20,7 +20,6 @@ Parameters: `lss_bev_model/cam_encoder/...` (see camera_encoder.py). The referen
 
 from __future__ import annotations
 
-from typing import Any
 
 import jax
 import jax.numpy as jnp
