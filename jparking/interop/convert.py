@@ -44,7 +44,6 @@ import numpy as np
 
 from jparking.config import Config, ConfigError, load_config, save_config
 
-log = logging.getLogger("jparking.interop")
 
 PREFIX = "parking_model."
 BUFFERS = ("frustum", "bev_res", "bev_start_pos", "bev_dim")
@@ -325,8 +324,6 @@ def from_reference(state_dict: Mapping[str, Any], cfg: Config) -> tuple[dict, Co
         for leaf in group:
             flat[leaf.collection][leaf.path] = np.ascontiguousarray(leaf.from_torch(sd[key]), dtype=np.float32)
         report.converted += 1
-    for reason, keys in report.skipped.items():
-        log.info("skipped %d %s", len(keys), reason)
     variables = {c: traverse_util.unflatten_dict(v) for c, v in flat.items()}
     return variables, report
 
@@ -568,7 +565,7 @@ def main(argv=None) -> int:
     ap.add_argument("--checkpoint", default="best", help="with --to-torch: best, latest or a step directory")
     ap.add_argument("--bare", action="store_true", help="with --to-torch: a bare state dict, no Lightning prefix")
     args = ap.parse_args(argv)
-    logging.basicConfig(level=logging.INFO, format="%(message)s")
+    logging.basicConfig(level=logging.WARNING, format="%(message)s")
     logging.getLogger("absl").setLevel(logging.WARNING)
     try:
         if args.to_torch:

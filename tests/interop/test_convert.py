@@ -230,3 +230,35 @@ def test_efficientnet_imagenet_weights_into_the_backbone(tmp_path, b0_cfg):
     # B4 weights for a B0 config: an error that names the backbone
     with pytest.raises(ConversionError, match="model.backbone = efficientnet-b0"):
         load_backbone_weights(base, EfficientNet.from_name("efficientnet-b4").state_dict(), b0_cfg)
+
+
+@pytest.mark.slow
+def test_train_py_resumes_a_converted_run(tmp_path, small_dataset):
+    """A run written by the converter (here from fresh variables, as --backbone-weights does) is
+    resumed by train.py at step 0: fine-tuning a reference checkpoint or a pretrained backbone."""
+    import subprocess
+    import sys
+
+    import jax
+
+    from jparking.config import load_config
+    from jparking.interop.convert import write_run
+    from jparking.models import init_variables
+    from jparking.train.checkpoint import load_for_inference
+
+    sets = ["data.num_workers=0", "train.val_greedy_samples=4", "train.log_every_steps=1",
+            "train.schedule=constant", "train.learning_rate=3e-3"]
+    cfg = load_config(ROOT / "configs" / "tiny.yaml", sets)
+    variables = init_variables(cfg, jax.random.PRNGKey(7))
+    run = write_run(tmp_path / "run", cfg, variables)
+    cmd = [sys.executable, str(ROOT / "train.py"), "--config", str(ROOT / "configs" / "tiny.yaml"), "--workdir",
+           str(run), "--data", str(small_dataset), "--max-steps", "1"]
+    for s in sets:
+        cmd += ["--set", s]
+    r = subprocess.run(cmd, capture_output=True, text=True, timeout=900, cwd=ROOT)
+    assert r.returncode == 0, r.stderr[-3000:]
+    assert "resumed from" in r.stderr and "at step 0" in r.stderr
+    _, after = load_for_inference(run, "latest")
+    before = np.asarray(variables["params"]["trajectory_decoder"]["output"]["kernel"])
+    moved = np.abs(np.asarray(after["params"]["trajectory_decoder"]["output"]["kernel"]) - before).max()
+    assert 0 < moved < 0.1  # one Adam step of lr 3e-3 from the converted weights
