@@ -193,6 +193,7 @@ def test_cli_lightning_checkpoint_to_run_and_back(tmp_path, b0_oracle_sd, b0_cfg
 
 
 def test_cli_errors(tmp_path, capsys):
+    pytest.importorskip("torch")
     from jparking.interop.convert import main
 
     assert main(["--torch-ckpt", str(tmp_path / "nope.ckpt"), "--out", str(tmp_path / "o")]) == 2
