@@ -7,7 +7,7 @@ import json
 import numpy as np
 import pytest
 
-from conftest import REFERENCE_DIR, ROOT, VARIANTS, jparking_config
+from interop_common import REFERENCE_DIR, ROOT, VARIANTS, jparking_config
 from jparking.interop.convert import (PREFIX, ConversionError, _bn_modules, from_reference, load_backbone_weights,
                                       reference_layout, to_torch_state_dict, torch_module_path)
 
@@ -188,7 +188,7 @@ def test_cli_lightning_checkpoint_to_run_and_back(tmp_path, b0_oracle_sd, b0_cfg
     key = "trajectory_decoder.tf_decoder.layers.0.self_attn.in_proj_weight"
     np.testing.assert_array_equal(back[PREFIX + key].numpy(), b0_oracle_sd[key].numpy())
     # a strict load into the oracle accepts it
-    from conftest import oracle
+    from interop_common import oracle
     oracle("b0", (64, 64), seed=5).load_state_dict({k[len(PREFIX):]: v for k, v in back.items()}, strict=True)
 
 

@@ -12,7 +12,7 @@ import pytest
 
 pytest.importorskip("flatbuffers")  # jax.export's serialisation needs it
 
-from conftest import ROOT  # noqa: E402
+from interop_common import ROOT  # noqa: E402
 
 RELOAD = r"""
 import sys

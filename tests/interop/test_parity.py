@@ -16,7 +16,7 @@ import pytest
 torch = pytest.importorskip("torch")
 pytest.importorskip("efficientnet_pytorch")
 
-from conftest import jparking_config, oracle  # noqa: E402
+from interop_common import jparking_config, oracle  # noqa: E402
 from parity import lattice_rig, random_tokens, reference_rig, rel_err  # noqa: E402
 
 TOL = 1e-4

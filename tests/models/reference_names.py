@@ -11,7 +11,8 @@ import json
 import re
 from pathlib import Path
 
-REFERENCE_DIR = Path("/work/shared/reference")
+# The reference facts (shared/reference), vendored as test data.
+REFERENCE_DIR = Path(__file__).resolve().parents[1] / "reference"
 BUFFERS = ("frustum", "bev_res", "bev_start_pos", "bev_dim")
 BN_STATS = ("running_mean", "running_var", "num_batches_tracked")
 

@@ -3,9 +3,11 @@
 import math
 from collections import defaultdict
 
+from pathlib import Path
+
 import pytest
 
-from conftest import ROOT
+ROOT = Path(__file__).resolve().parents[2]
 from jparking.config import load_config
 from jparking.models.summary import param_shapes
 from reference_names import expected_flax_params, load_reference

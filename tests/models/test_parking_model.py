@@ -3,9 +3,11 @@
 import jax
 import jax.numpy as jnp
 import numpy as np
+from pathlib import Path
+
 import pytest
 
-from conftest import ROOT
+ROOT = Path(__file__).resolve().parents[2]
 from jparking.config import load_config
 from jparking.models import ParkingModel, PlanOutput, init_variables, make_plan_fn
 from jparking.models.parking_model import bezier_smooth, dummy_batch, headings, tokens_to_points

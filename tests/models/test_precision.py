@@ -1,10 +1,11 @@
 """Mixed precision: bfloat16 compute with float32 parameters (traced only, nothing compiled)."""
 
+from pathlib import Path
 import jax
 import jax.numpy as jnp
 from jax.extend import core as jcore
 
-from conftest import ROOT
+ROOT = Path(__file__).resolve().parents[2]
 from jparking.config import load_config
 from jparking.models import ParkingModel, init_variables
 from jparking.models.parking_model import dummy_batch

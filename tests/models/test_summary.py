@@ -1,10 +1,11 @@
 """The summary CLI prints per-component and total parameter counts (run as a subprocess)."""
 
+from pathlib import Path
 import json
 import subprocess
 import sys
 
-from conftest import ROOT
+ROOT = Path(__file__).resolve().parents[2]
 
 
 def _run(*args):
