@@ -142,6 +142,12 @@ class ModelConfig:
     bev_encoder_channels: tuple[int, int, int] = (64, 128, 256)
     # Half-side in metres of the square of ones in the target heat map.
     target_range: float = 1.4
+    # Shape of the ones in the target heat map: "square" (the reference: ±target_range around the
+    # target point) or "oriented": the region a car parked at the target covers, from
+    # target_range behind the rear axle to target_length ahead of it along the parked heading,
+    # ±target_range across it, so that the slot's orientation is part of the target.
+    target_shape: Literal["square", "oriented"] = "square"
+    target_length: float = 3.7
     # Jitter the target cell uniformly by up to this many metres per axis in training.
     add_noise_to_target: bool = True
     target_noise_threshold: float = 0.5

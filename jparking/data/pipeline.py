@@ -14,7 +14,7 @@ MapDataset.source(samples)
 Every batch is a dict of numpy arrays with fixed shapes:
 images (b, 4, H, W, 3) float32, intrinsics (b, 4, 3, 3), extrinsics (b, 4, 4, 4), target (b, 2),
 tokens (b, T) int32, points (b, P, 2) float32, num_points (b,) int32, index (b,) int32 (the
-sample's position in its split).
+sample's position in its split), target_yaw (b,) float32 (the parked heading in the ego frame).
 The iterator's `get_state()`/`set_state()` is what the trainer checkpoints, so a resumed run
 sees exactly the batches it would have seen.
 """
@@ -60,6 +60,7 @@ def decoded_arrays(s: Sample, images: np.ndarray) -> dict[str, np.ndarray]:
         "points": s.points,
         "num_points": np.int32(s.num_points),
         "index": np.int32(s.index),
+        "target_yaw": np.float32(s.target_yaw),
     }
 
 

@@ -57,6 +57,7 @@ class Sample:
     intrinsics: np.ndarray  # (4, 3, 3) float32, rescaled to DataConfig.image_size
     extrinsics: np.ndarray  # (4, 4, 4) float32 veh2cam
     index: int = -1  # position in the split (scene, task, frame order)
+    target_yaw: float = 0.0  # heading (rad) of the parked pose (last frame) in this frame's ego frame
 
     @property
     def name(self) -> str:
@@ -154,8 +155,10 @@ def read_task(task: Path, cfg: DataConfig) -> tuple[list[Sample], list[Skip]]:
         prog = tokens.progress(frames, last, left) if cfg.item_number == 3 else None
         seq = tokens.make_sequence(points, num_valid, token_nums=cfg.token_nums, xy_max=cfg.xy_max,
                                    item_number=cfg.item_number, progress_values=prog)
+        rel = np.linalg.inv(ego)[:3, :3] @ poses[last][:3, :3]
         samples.append(Sample(str(task), j, image_paths[j], points, num_valid, seq,
-                              target.astype(np.float32), intrinsics, extrinsics))
+                              target.astype(np.float32), intrinsics, extrinsics,
+                              target_yaw=float(np.arctan2(rel[1, 0], rel[0, 0]))))
     return samples, skips
 
 

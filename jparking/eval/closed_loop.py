@@ -26,6 +26,7 @@ import numpy as np
 from jparking.config import Config
 from jparking.eval.metrics import EpisodeOutcome, classify_stop
 from jparking.eval.planners import Observation, Plan, Planner
+from jparking.geometry import wrap_angle
 from jparking.geometry import load_camera_config, se2_to_ego, wrap_angle
 from jparking.sim.car import Car
 from jparking.sim.controller import STOPPED_SPEED, Controller
@@ -160,6 +161,7 @@ class _Episode:
                                      render_size=cfg.sim.render_size)
         self.record_frames = record_frames
         self.target_xy = np.asarray(self.scene.target_pose(), np.float64)[:2]
+        self.target_yaw = float(self.scene.target_pose()[2])
         self.stopped_for = 0.0
         self.stop_time = 0.0
         self.outcome: EpisodeOutcome | None = None
@@ -171,7 +173,8 @@ class _Episode:
         pose = self.car.pose
         images = self.renderer.render(pose) if needs_images else None
         return Observation(time_s=self.car.time, target_ego=se2_to_ego(pose, self.target_xy),
-                           images=images, scene=self.scene, pose=pose)
+                           images=images, scene=self.scene, pose=pose,
+                           target_yaw_ego=float(wrap_angle(self.target_yaw - pose[2])))
 
     def accept(self, plan: Plan | None) -> None:
         if plan is None:

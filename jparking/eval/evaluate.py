@@ -20,6 +20,7 @@ from typing import Sequence
 
 import numpy as np
 
+from jparking.models.parking_model import model_target
 from jparking.config import Config
 from jparking.eval.closed_loop import EpisodeResult, EpisodeSpec, make_episodes, run_episodes
 from jparking.eval.metrics import mean_metrics, open_loop_metrics
@@ -99,7 +100,8 @@ def open_loop_evaluation(cfg: Config, planner: ModelPlanner, data_dir: str | Pat
         samples = samples[:max_samples]
     rows = {"l2": [], "hausdorff": [], "fourier": []}
     for batch in eval_batches(samples, cfg.data, batch_size):
-        res = planner.plan_arrays(batch["images"], batch["target"], batch["intrinsics"], batch["extrinsics"])
+        target = np.asarray(model_target(cfg, batch))
+        res = planner.plan_arrays(batch["images"], target, batch["intrinsics"], batch["extrinsics"])
         m = open_loop_metrics(res["raw_points"], res["num_valid"], batch["points"], batch["num_points"])
         for k in rows:
             rows[k].append(m[k][batch["mask"]])

@@ -43,6 +43,7 @@ class Observation:
     images: np.ndarray | None
     scene: Any
     pose: np.ndarray
+    target_yaw_ego: float = 0.0  # the parked heading in the current ego frame (rad)
 
 
 @dataclass(frozen=True)
@@ -177,6 +178,9 @@ class ModelPlanner:
             return []
         images = np.stack([preprocess_images(o.images, self.cfg.data) for o in observations])
         target = np.stack([np.asarray(o.target_ego, np.float32) for o in observations])
+        if self.cfg.model.target_shape == "oriented":
+            yaw = np.array([[o.target_yaw_ego] for o in observations], np.float32)
+            target = np.concatenate([target, yaw], axis=1)
         res = self.plan_arrays(images, target)
         plans: list[Plan | None] = []
         for i in range(len(observations)):

@@ -96,11 +96,19 @@ class ParkingModel(nn.Module):
         return memory_from_fused(fused_bxyc, self.cfg.model.memory_layout)
 
     def __call__(self, batch: dict[str, jax.Array], train: bool = False) -> dict[str, jax.Array]:
-        fused = self.encode(batch["images"], batch["intrinsics"], batch["extrinsics"], batch["target"], train)
+        fused = self.encode(batch["images"], batch["intrinsics"], batch["extrinsics"], model_target(self.cfg, batch), train)
         if self.cfg.model.decoder_method == "gru":
             return {"points": self.trajectory_decoder(fused, train)}
         logits, _ = self.trajectory_decoder(batch["tokens"][:, :-1], self.memory(fused), None, train)
         return {"logits": logits}
+
+
+def model_target(cfg: Config, batch: dict[str, jax.Array]) -> jax.Array:
+    """The target the network reads: (B, 2) point, or (B, 3) point + parked heading
+    (batch["target_yaw"]) when `model.target_shape` is "oriented"."""
+    if cfg.model.target_shape == "oriented":
+        return jnp.concatenate([batch["target"], batch["target_yaw"][:, None]], axis=-1)
+    return batch["target"]
 
 
 def decoder_fields(cfg: Config) -> dict[str, Any]:
@@ -122,6 +130,7 @@ def dummy_batch(cfg: Config, batch_size: int = 1) -> dict[str, jax.Array]:
         "intrinsics": jnp.broadcast_to(jnp.eye(3, dtype=jnp.float32), (batch_size, n, 3, 3)),
         "extrinsics": jnp.broadcast_to(jnp.eye(4, dtype=jnp.float32), (batch_size, n, 4, 4)),
         "target": jnp.zeros((batch_size, 2), jnp.float32),
+        "target_yaw": jnp.zeros((batch_size,), jnp.float32),
         "tokens": jnp.full((batch_size, d.seq_len), d.pad, jnp.int32).at[:, 0].set(d.bos),
         "points": jnp.zeros((batch_size, d.num_points, 2), jnp.float32),
         "num_points": jnp.zeros((batch_size,), jnp.int32),
@@ -225,7 +234,9 @@ def headings(points_bp2: jax.Array) -> jax.Array:
 
 
 def make_plan_fn(cfg: Config, use_cache: bool = True):
-    """A jitted `plan(variables, images, intrinsics, extrinsics, target) -> PlanOutput` (eval mode)."""
+    """A jitted `plan(variables, images, intrinsics, extrinsics, target) -> PlanOutput` (eval mode).
+
+    `target` is (B, 2) ego metres, or (B, 3) with the parked heading for `target_shape: oriented`."""
     model = ParkingModel(cfg)
     p = cfg.data.num_points
 

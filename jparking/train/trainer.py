@@ -28,6 +28,7 @@ from jparking.data.pipeline import eval_batches, make_iterator, make_spec
 from jparking.data.reader import scan_split
 from jparking.eval.metrics import mean_metrics, open_loop_metrics
 from jparking.models import ParkingModel, init_variables, make_plan_fn
+from jparking.models.parking_model import model_target
 from jparking.train import losses
 from jparking.train.checkpoint import RunCheckpoints
 from jparking.train.optim import make_optimizer
@@ -285,7 +286,8 @@ def train_and_evaluate(cfg: Config, workdir: str | Path, data_dir: str | None = 
         for batch in eval_batches(val_samples[:n], cfg.data, cfg.train.batch_size):
             mask = batch["mask"]
             res = jax.device_get(plan(variables, *(jax.device_put(batch[k]) for k in
-                                                   ("images", "intrinsics", "extrinsics", "target"))))
+                                                   ("images", "intrinsics", "extrinsics")),
+                                      jax.device_put(np.asarray(model_target(cfg, batch)))))
             m = open_loop_metrics(np.asarray(res.raw_points)[mask], np.asarray(res.num_valid)[mask],
                                   batch["points"][mask], batch["num_points"][mask])
             for k in per:

@@ -174,3 +174,14 @@ def test_frame_step_keeps_every_kth_frame(small_dataset):
     same = {(s.task_dir, s.frame): s for s in every}
     for s in third:  # waypoints still come from every frame
         np.testing.assert_array_equal(s.tokens, same[(s.task_dir, s.frame)].tokens)
+
+
+def test_target_heading_in_ego_frame(small_dataset):
+    samples, _ = scan_split(small_dataset, "train", DataConfig())
+    poses = arc_poses(20, 1.0, 2.0, 10.0, -60.0)
+    for j in (0, 7):
+        rot_j = _euler(*poses[j][[3, 4, 5]])
+        rot_l = _euler(*poses[-1][[3, 4, 5]])
+        rel = rot_j.T @ rot_l
+        assert abs(samples[j].target_yaw - math.atan2(rel[1, 0], rel[0, 0])) < 1e-9
+    assert abs(samples[19].target_yaw) < 1e-9
