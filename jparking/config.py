@@ -240,8 +240,10 @@ class TrainConfig:
     batch_size: int = 16
     # Peak learning rate.
     learning_rate: float = 1e-4
-    # "adam_l2": the reference's Adam with L2 decay added to the gradient; "adamw": decoupled.
-    optimizer: Literal["adam_l2", "adamw"] = "adam_l2"
+    # "adam_l2": the reference's Adam with L2 decay added to the gradient; "adamw": decoupled;
+    # "sgd": SGD with momentum 0.9 and L2 decay (Adam turns float rounding in near-zero gradients
+    # into full-size steps, so comparisons of runs across device layouts use SGD).
+    optimizer: Literal["adam_l2", "adamw", "sgd"] = "adam_l2"
     weight_decay: float = 1e-5
     # "cosine_epoch": cosine annealing stepped once per epoch (reference); "cosine_step" per step.
     schedule: Literal["cosine_epoch", "cosine_step", "constant"] = "cosine_epoch"

@@ -112,6 +112,10 @@ def load_for_inference(workdir: str | Path, checkpoint: str = "best", cfg: Confi
             raise ValueError(str(e)) from None
     step_dir = resolve_checkpoint(workdir, checkpoint)
     abstract = jax.eval_shape(lambda: init_variables(cfg, jax.random.PRNGKey(0), batch_size=1))
+    # Restore onto this process's first device, whatever topology wrote the checkpoint (a
+    # multi-process run records its own).
+    one = jax.sharding.SingleDeviceSharding(jax.local_devices()[0])
+    abstract = jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=one), abstract)
     ckptr = ocp.StandardCheckpointer()
     try:
         variables = ckptr.restore(step_dir / "variables", abstract)

@@ -39,6 +39,10 @@ def make_optimizer(cfg: TrainConfig, steps_per_epoch: int) -> optax.GradientTran
             parts.append(optax.add_decayed_weights(cfg.weight_decay))
         # PyTorch Adam defaults: b1 0.9, b2 0.999, eps 1e-8 added outside the square root.
         parts += [optax.scale_by_adam(b1=0.9, b2=0.999, eps=1e-8), optax.scale_by_learning_rate(sched)]
+    elif cfg.optimizer == "sgd":
+        if cfg.weight_decay:
+            parts.append(optax.add_decayed_weights(cfg.weight_decay))
+        parts.append(optax.sgd(sched, momentum=0.9))
     else:
         parts.append(optax.adamw(sched, weight_decay=cfg.weight_decay))
     return optax.chain(*parts)

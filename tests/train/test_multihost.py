@@ -18,7 +18,7 @@ from jparking.train.checkpoint import load_for_inference
 
 REPO = Path(__file__).resolve().parents[2]
 SETS = ["data.num_workers=0", "train.batch_size=4", "train.epochs=1", "train.log_every_steps=1",
-        "train.schedule=constant", "train.learning_rate=3e-3",
+        "train.schedule=constant", "train.learning_rate=3e-3", "train.optimizer=sgd",
         "train.val_greedy_samples=2"]
 TIMEOUT = 420
 
@@ -70,6 +70,10 @@ def _run_one(workdir, data, max_steps):
     r = subprocess.run(_cmd(workdir, data, max_steps), capture_output=True, text=True, timeout=TIMEOUT,
                        env=_env(), cwd=REPO)
     assert r.returncode == 0, r.stderr[-3000:]
+
+
+# SGD, not Adam: Adam normalises near-zero gradients (e.g. of biases before a BatchNorm), so the
+# float rounding of a different reduction order becomes steps of the learning rate's size.
 
 
 def _params(workdir):
