@@ -31,11 +31,11 @@ model:
   tf_de_heads: 4
   tf_de_layers: 2
   tf_de_ff: 256
-  # The target as the parked car's rectangle (orientation included), not the reference's square:
-  # with the square, a first trained policy ended half its scene-A parks >15° askew (PVR 50%).
-  target_shape: oriented
+  # target_shape: oriented (the parked car's rectangle, heading included) was tried here and
+  # did worse in closed loop (PSR 6.7%, mostly overshooting into the back wall) than the
+  # reference's square (PSR 43.3%), so the quickstart keeps the square.
 train:
-  epochs: 6
+  epochs: 8
   batch_size: 16
   learning_rate: 1.0e-3
   val_every_epochs: 2
