@@ -139,3 +139,32 @@ def test_non_finite_loss_stops_with_step(tmp_path, small_dataset):
     r = _train(tmp_path / "nan", small_dataset, "train.learning_rate=1.0e+30", "train.epochs=3", check=False)
     # (a learning rate of 1e30 sends the parameters to infinity after the first update)
     assert r.returncode == 1 and "non-finite loss" in r.stderr and "at step" in r.stderr
+
+
+@pytest.mark.slow
+def test_sigterm_saves_and_exits_cleanly(tmp_path, small_dataset):
+    wd = tmp_path / "term"
+    cmd = [sys.executable, str(REPO / "train.py"), "--config", TINY, "--workdir", str(wd), "--data", str(small_dataset)]
+    for s in (*FAST, "train.epochs=50"):
+        cmd += ["--set", s]
+    log = open(tmp_path / "term.log", "w")
+    proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, cwd=REPO)
+    try:
+        deadline = time.time() + 400
+        metrics = wd / "metrics.jsonl"
+        while time.time() < deadline and not (metrics.is_file() and len(metrics.read_text().splitlines()) >= 3):
+            assert proc.poll() is None, "training ended before the signal"
+            time.sleep(0.2)
+        proc.send_signal(signal.SIGTERM)
+        proc.wait(timeout=120)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(timeout=30)
+        log.close()
+    err = (tmp_path / "term.log").read_text()
+    assert proc.returncode == 0, err[-2000:]
+    assert "SIGTERM: saved step" in err, err[-2000:]
+    step = int(err.split("SIGTERM: saved step ")[1].split()[0])
+    assert (wd / "checkpoints" / "latest" / str(step)).is_dir()
+    assert step < 50 * (47 // 4)
