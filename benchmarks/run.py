@@ -27,7 +27,7 @@ REPO = HERE.parent
 def cases(quick: bool) -> dict[str, list[str]]:
     if quick:
         return {
-            "pipeline": ["bench_pipeline.py", "--tasks", "2", "--frames", "20", "--batch", "8", "--batches", "6"],
+            "pipeline": ["bench_pipeline.py", "--tasks", "2", "--frames", "40", "--batch", "8", "--batches", "30"],
             "renderer": ["bench_renderer.py", "--frames", "30", "--processes", "1"],
             "model_tiny": ["bench_model.py", "--config", "configs/tiny.yaml", "--repeats", "3"],
             "train_tiny": ["bench_train.py", "--config", "configs/tiny.yaml", "--batch", "16", "--steps", "3"],
