@@ -409,7 +409,7 @@ SECTIONS = {"data": DataConfig, "model": ModelConfig, "train": TrainConfig, "sim
 # The reference's flat training_real.yaml
 # ----------------------------------------------------------------------------------------------
 
-# reference key -> (section, field); a callable value converts the reference's value.
+# reference key -> (section, field) of the jparking config it sets.
 REFERENCE_KEYS: dict[str, tuple[str, str]] = {
     "data_dir": ("data", "data_dir"),
     "process_dim": ("data", "image_size"),
