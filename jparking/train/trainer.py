@@ -317,7 +317,10 @@ def train_and_evaluate(cfg: Config, workdir: str | Path, data_dir: str | None = 
                 seen += cfg.train.batch_size
                 epoch_end = step % spec.steps_per_epoch == 0
                 if step % cfg.train.log_every_steps == 0 or epoch_end:
-                    rate = seen / max(time.time() - t0, 1e-9)
+                    # throughput since the previous log point (the first one includes compiling)
+                    now = time.time()
+                    rate = seen / max(now - t0, 1e-9)
+                    t0, seen = now, 0
                     last = {"loss": loss, "grad_norm": float(metrics["grad_norm"]), "samples_per_s": rate,
                             "epoch": step / spec.steps_per_epoch}
                     writer.write(step, "train", last)
@@ -335,6 +338,7 @@ def train_and_evaluate(cfg: Config, workdir: str | Path, data_dir: str | None = 
                                 tqdm.write(f"epoch {epoch}: " + ", ".join(f"{k} {v:.4f}" for k, v in val.items()))
                             save(step, val_loss=val["loss"])
                     save(step)
+                    t0 = time.time()  # validation and saving are not training throughput
                 elif cfg.train.save_every_steps and step % cfg.train.save_every_steps == 0:
                     save(step)
                 if stop.raised:
