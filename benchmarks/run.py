@@ -71,20 +71,73 @@ def flatten(prefix: str, value, rows: list) -> None:
         rows.append((prefix, value))
 
 
+# The headline figures of each benchmark: (case-name prefix, flattened key ({i}: each run of a
+# list), label (a function of the flattened figures and i), unit, the reference's figure or the
+# goal on a 2-core CPU (shared/reference, the issues); "B4 ..." ones apply to B4 cases only).
+HEADLINES = [
+    ("pipeline", "pipeline_samples_per_s_0_workers", lambda f, i: "input pipeline, 0 worker processes",
+     "samples/s", ""),
+    ("pipeline", "pipeline_samples_per_s_2_workers", lambda f, i: "input pipeline, 2 worker processes",
+     "samples/s", "goal 150"),
+    ("renderer", "runs[{i}].frames_per_s",
+     lambda f, i: f"renderer, 4 cameras, {f[f'runs[{i}].processes']:g} process(es)", "frames/s", "goal 50"),
+    ("model", "splat.scatter_add_forward.median_ms", lambda f, i: "splat (scatter-add), forward", "ms", ""),
+    ("model", "splat.scatter_add_forward_backward.median_ms",
+     lambda f, i: "splat (scatter-add), forward + backward", "ms", ""),
+    ("model", "splat.sort_cumsum_forward.median_ms", lambda f, i: "sort + cumsum pooling, forward", "ms", ""),
+    ("model", "decode_60.cached.median_ms", lambda f, i: "decode 60 tokens, KV cache, batch 1", "ms",
+     "B4 goal 30"),
+    ("model", "decode_60.uncached.median_ms", lambda f, i: "decode 60 tokens, uncached, batch 1", "ms",
+     "B4 reference ≈ 520"),
+    ("model", "plan.encoder.median_ms", lambda f, i: "encoder (images + target → fused BEV), batch 1", "ms",
+     "B4 reference ≈ 410"),
+    ("model", "plan.plan.median_ms", lambda f, i: "plan (encoder, decode, smoothing), batch 1", "ms",
+     "B4 goal 250, reference ≈ 1000"),
+    ("train", "samples_per_s", lambda f, i: f"training step, batch {f['batch']:g}", "samples/s",
+     "B4 batch 1: reference 0.53, goal ≥ 1.06"),
+    ("train", "step_s", lambda f, i: f"training step time, batch {f['batch']:g}", "s",
+     "B4 batch 1: reference ≈ 1.9"),
+    ("train", "compile_s", lambda f, i: "training step compile", "s", ""),
+    ("closed_loop", "results[{i}].episodes_per_min",
+     lambda f, i: f"closed loop, {f[f'results[{i}].workers']:g} worker(s)", "episodes/min", ""),
+    ("closed_loop", "results[{i}].psr", lambda f, i: "closed loop PSR (expert planner: 100 expected)", "%", ""),
+]
+
+
+def headline_rows(name: str, flat: dict) -> list[tuple[str, float, str, str]]:
+    """(label, value, unit, reference) of the headline figures found in a case's results."""
+    rows = []
+    for prefix, key, label, unit, ref in HEADLINES:
+        if not name.startswith(prefix):
+            continue
+        for i in range(64) if "{i}" in key else [0]:
+            k = key.replace("{i}", str(i))
+            if k not in flat:
+                break
+            shown = ref if (name.endswith("b4") or not ref.startswith("B4")) else ""
+            rows.append((label(flat, i), flat[k], unit, shown))
+    return rows
+
+
 def markdown(report: dict) -> str:
+    """A headline table (one row per figure that matters, with the reference or goal) followed
+    by every number each benchmark returned."""
     m = report["machine"]
-    lines = [f"Benchmarks {report['date']} on {m['cpu']} ({m['cores']} cores), backend {m['backend']} "
-             f"({m['device']}), jax {m['jax']}{' — quick' if report['quick'] else ''}", "",
-             "| benchmark | figure | value |", "|---|---|---|"]
+    head = [f"Benchmarks {report['date']} on {m['cpu']} ({m['cores']} cores), backend {m['backend']} "
+            f"({m['device']}), jax {m['jax']}{' — quick' if report['quick'] else ''}", "",
+            "| benchmark | figure | value | unit | reference / goal |", "|---|---|---:|---|---|"]
+    every = ["", "All figures:", "", "| benchmark | figure | value |", "|---|---|---|"]
     for name, case in report["benchmarks"].items():
         if "error" in case:
-            lines.append(f"| {name} | error | {case['error'].splitlines()[-1][:120] if case['error'] else '?'} |")
+            err = case["error"].splitlines()[-1][:120] if case["error"] else "?"
+            head.append(f"| {name} | error | {err} | | |")
             continue
         rows: list = []
         flatten("", case["result"], rows)
-        for key, val in rows:
-            lines.append(f"| {name} | {key} | {val:g} |")
-    return "\n".join(lines) + "\n"
+        for label, val, unit, ref in headline_rows(name, dict(rows)):
+            head.append(f"| {name} | {label} | {val:.4g} | {unit} | {ref} |")
+        every.extend(f"| {name} | {key} | {val:g} |" for key, val in rows)
+    return "\n".join(head + every) + "\n"
 
 
 def main(argv=None) -> int:

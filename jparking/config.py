@@ -65,14 +65,20 @@ class DataConfig:
     image_std: tuple[float, float, float] = (0.229, 0.224, 0.225)
     # Decode worker processes of the grain pipeline (0: decode in the main process).
     num_workers: int = 2
-    # Batches prefetched per worker.
+    # Batches buffered ahead of the training step: by each worker process, and by the decoding
+    # threads of each process (grain's ReadOptions.prefetch_buffer_size; its default of 500
+    # elements would be 500 batches here, ~25 GB at 256x256 x 16).
     prefetch_buffer: int = 2
+    # Threads decoding samples in each process (grain's ReadOptions.num_threads; OpenCV releases
+    # the GIL, so threads decode in parallel).
+    read_threads: int = 2
     # What a bad sample does: "skip" counts and logs it, "error" stops with its reason.
     on_bad_sample: Literal["skip", "error"] = "skip"
 
     def __post_init__(self):
         _positive(self, "traj_downsample_stride", "num_points", "token_nums", "frame_step")
         _nonnegative(self, "num_workers", "prefetch_buffer")
+        _positive(self, "read_threads")
         _in(self, "item_number", (2, 3))
         if self.append_token != 3:
             _fail(self, "append_token", self.append_token, "3 (BOS, EOS, PAD)")
@@ -312,6 +318,13 @@ class SimConfig:
     path_step: float = 0.1
     expert_speed: float = 1.0
     record_hz: float = 10.0
+    # Fraction of generated tasks that are recovery tasks (jparking's, not the reference's):
+    # the expert starts part-way along one of its own maneuvers, displaced sideways by up to
+    # recovery_offset_m and turned by up to recovery_yaw_deg, and plans back into the slot, so
+    # that the data shows how to correct the drift a learned planner has in closed loop.
+    recovery_fraction: float = 0.0
+    recovery_offset_m: float = 0.5
+    recovery_yaw_deg: float = 15.0
 
     def __post_init__(self):
         bad = [s for s in self.scenes if s not in ("A", "B", "C")]
@@ -323,6 +336,9 @@ class SimConfig:
                      "max_accel", "max_brake", "dt", "path_step", "expert_speed", "record_hz"):
             if not getattr(self, name) > 0:
                 _fail(self, name, getattr(self, name), "a positive number")
+        if not 0.0 <= self.recovery_fraction <= 1.0:
+            _fail(self, "recovery_fraction", self.recovery_fraction, "a fraction in [0, 1]")
+        _nonnegative(self, "recovery_offset_m", "recovery_yaw_deg")
         if not 1.0 <= self.min_radius_scale <= self.max_radius_scale:
             _fail(self, "min_radius_scale", self.min_radius_scale, "1 <= min_radius_scale <= max_radius_scale")
         if self.dt > 0.05:

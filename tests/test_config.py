@@ -42,11 +42,13 @@ def test_reference_flat_yaml(tmp_path):
     ("train: {batchsize: 4}", r"train: unknown key\(s\) \['batchsize'\]"),
     ("train: {batch_size: four}", r"train.batch_size = 'four': expected an integer"),
     ("data: {traj_downsample_stride: -3}", r"data.traj_downsample_stride = -3: expected a positive"),
+    ("data: {read_threads: 0}", r"data.read_threads = 0: expected a positive"),
     ("model: {bev_x_bound: [-10.0, 10.0, 0.3]}", r"model.bev_x_bound = .*divisible by its step"),
     ("data: {image_size: [250, 256]}", r"data.image_size = \[250, 256\]: expected both sides divisible by the backbone stride 16"),
     ("model: {fusion_method: sum}", r"model.fusion_method = 'sum': expected one of \['query', 'plus', 'concat'\]"),
     ("model: {use_depth_distribution: 1}", r"expected true or false"),
     ("sim: {scenes: [A, D]}", r"sim.scenes = .*subset of A, B, C"),
+    ("sim: {recovery_fraction: 1.5}", r"sim.recovery_fraction = 1.5: expected a fraction in \[0, 1\]"),
     ("modle: {}", r"unknown section"),
 ])
 def test_bad_values_name_key(tmp_path, text, match):

@@ -8,7 +8,7 @@ MapDataset.source(samples)
   .map(DecodeSample)                  # PNG -> nearest resize -> [0,1] -> ImageNet norm (OpenCV)
   .batch(B / process_count)           # this process's share of a global batch ...
   [process_index :: process_count]    # ... global batch g = local batches g·P .. g·P+P-1
-  .to_iter_dataset().mp_prefetch(workers)
+  .to_iter_dataset(ReadOptions(read_threads, prefetch_buffer)).mp_prefetch(workers)
 ```
 
 Every batch is a dict of numpy arrays with fixed shapes:
@@ -111,7 +111,8 @@ def make_dataset(samples: Sequence[Sample], cfg: DataConfig, spec: PipelineSpec,
 def make_iterator(samples: Sequence[Sample], cfg: DataConfig, spec: PipelineSpec, *, seed: int,
                   shuffle: bool = True, num_workers: int | None = None):
     """A checkpointable iterator over the local batches (grain DatasetIterator)."""
-    ds = make_dataset(samples, cfg, spec, seed=seed, shuffle=shuffle).to_iter_dataset()
+    read = grain.ReadOptions(num_threads=cfg.read_threads, prefetch_buffer_size=max(cfg.prefetch_buffer, 1))
+    ds = make_dataset(samples, cfg, spec, seed=seed, shuffle=shuffle).to_iter_dataset(read)
     workers = cfg.num_workers if num_workers is None else num_workers
     if workers > 0:
         ds = ds.mp_prefetch(grain.multiprocessing.MultiprocessingOptions(

@@ -259,7 +259,7 @@ def _with_wobble(man: Maneuver, scene, sim_cfg, rng, margin, rects, r_min) -> Ma
     span = man.length - man.straight - 0.3
     if span < 3.0:
         return man
-    u0 = float(rng.uniform(0.0, span / 3))
+    u0 = float(rng.uniform(0.0, min(span / 3, span - 2.5)))  # leaves >= 2.5 m for the wobble
     u1 = float(u0 + rng.uniform(2.5, span - u0))
     # |offset''| <= 2·amp·(π/L)²; keep the total curvature under 1/r_min with some room
     room = 1.0 / r_min - 1.0 / man.radius

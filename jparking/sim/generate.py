@@ -17,6 +17,10 @@ it (the car driving at `expert_speed` and recorded at `record_hz`), the last fra
 parked pose. Only tasks whose total yaw change is 50°–135° are kept, as in the reference.
 Task folders end in `_left` when the yaw change is positive, `_right` otherwise.
 
+Recovery tasks (`sim.recovery_fraction` of the tasks, none by default): the expert starts
+part-way along such a maneuver, displaced sideways and turned a little, and plans back into the
+slot (no yaw-change filter then), so a learned planner sees how to correct drift.
+
 Determinism: task i of a split draws everything from (seed, split, i), so the bytes written do
 not depend on the number of workers or their scheduling. Scene seeds of different splits are
 disjoint by construction (`scene_seed`), whatever the seeds.
@@ -72,8 +76,44 @@ def camera_config_for(sim_cfg: SimConfig) -> dict:
             for cam in geometry.CAMERAS}
 
 
-def plan_task(spec: TaskSpec, sim_cfg: SimConfig, max_starts: int = 30, max_scenes: int = 20):
-    """(scene, start, maneuver, frames (F, 3)) of a task, retrying starts, then lots."""
+def _frames(man, step: float) -> np.ndarray:
+    """Poses every `step` metres of a maneuver, aligned so that the last one is the parked pose."""
+    n = int(math.floor(man.length / step + 1e-9)) + 1
+    return man.poses(man.length - step * np.arange(n - 1, -1, -1))
+
+
+def is_recovery_task(spec: TaskSpec, sim_cfg: SimConfig) -> bool:
+    """Whether task `spec` is a recovery task (drawn from (seed, split, index) alone)."""
+    if sim_cfg.recovery_fraction <= 0:
+        return False
+    u = np.random.default_rng([scene_seed(spec.seed, spec.split, spec.index), 13]).random()
+    return bool(u < sim_cfg.recovery_fraction)
+
+
+def recovery_maneuver(scene, frames: np.ndarray, sim_cfg: SimConfig, rng: np.random.Generator,
+                      tries: int = 20):
+    """(start, maneuver) of a recovery task: a pose 30–85% of the way along `frames` (an expert
+    maneuver), moved sideways by up to `recovery_offset_m` and turned by up to
+    `recovery_yaw_deg`, from which the expert finds a new collision-free maneuver of at least
+    1.5 m; None when no try gives one."""
+    for _ in range(tries):
+        x, y, yaw = frames[int(rng.uniform(0.3, 0.85) * (len(frames) - 1))]
+        off = rng.uniform(-1.0, 1.0) * sim_cfg.recovery_offset_m
+        turn = math.radians(rng.uniform(-1.0, 1.0) * sim_cfg.recovery_yaw_deg)
+        start = np.array([x - math.sin(yaw) * off, y + math.cos(yaw) * off,
+                          math.atan2(math.sin(yaw + turn), math.cos(yaw + turn))])
+        man = expert.plan_maneuver(scene, start, sim_cfg, rng=rng)
+        if man is not None and man.length >= 1.5:
+            return start, man
+    return None
+
+
+def plan_task(spec: TaskSpec, sim_cfg: SimConfig, max_starts: int = 30, max_scenes: int = 20,
+              with_recovery_flag: bool = False):
+    """(scene, start, maneuver, frames (F, 3)) of a task, retrying starts, then lots (and
+    whether it became a recovery task, with `with_recovery_flag`). A recovery task
+    (`is_recovery_task`) starts from a displaced pose along the maneuver found, keeping the
+    maneuver itself when no displaced start can be planned."""
     step = sim_cfg.expert_speed / sim_cfg.record_hz
     for attempt in range(max_scenes):
         sseed = scene_seed(spec.seed, spec.split, spec.index, attempt)
@@ -87,19 +127,23 @@ def plan_task(spec: TaskSpec, sim_cfg: SimConfig, max_starts: int = 30, max_scen
             man = expert.plan_maneuver(scene, start, sim_cfg, rng=rng)
             if man is None:
                 continue
-            # frames every `step` metres, aligned so that the last one is the parked pose
-            n = int(math.floor(man.length / step + 1e-9)) + 1
-            u = man.length - step * np.arange(n - 1, -1, -1)
-            frames = man.poses(u)
+            frames = _frames(man, step)
             change = math.degrees(expert.yaw_change(frames))
-            if YAW_CHANGE_DEG[0] <= abs(change) <= YAW_CHANGE_DEG[1] and n >= 2:
-                return scene, start, man, frames
+            if YAW_CHANGE_DEG[0] <= abs(change) <= YAW_CHANGE_DEG[1] and len(frames) >= 2:
+                rec = None
+                if is_recovery_task(spec, sim_cfg):
+                    rec = recovery_maneuver(scene, frames, sim_cfg, np.random.default_rng([sseed, 17]))
+                    if rec is not None:
+                        start, man = rec
+                        frames = _frames(man, step)
+                out = (scene, start, man, frames)
+                return (*out, rec is not None) if with_recovery_flag else out
     raise RuntimeError(f"{spec.split} task {spec.index}: no valid maneuver after {max_scenes} lots")
 
 
 def write_task(spec: TaskSpec, sim_cfg: SimConfig) -> str:
     """Render and write one task; returns its folder. Written to a temporary folder first."""
-    scene, start, man, frames = plan_task(spec, sim_cfg)
+    scene, start, man, frames, recovery = plan_task(spec, sim_cfg, with_recovery_flag=True)
     side = "left" if expert.yaw_change(frames) > 0 else "right"
     final = Path(spec.out_dir) / spec.split / f"scene_{spec.scene_type}" / f"task_{spec.index:04d}_{side}"
     tmp = final.with_name(final.name + ".partial")
@@ -128,6 +172,7 @@ def write_task(spec: TaskSpec, sim_cfg: SimConfig) -> str:
         "maneuver": {"radius": man.radius, "straight": man.straight, "length": man.length,
                      "wobble": list(man.wobble)},
         "split": spec.split, "index": spec.index, "seed": spec.seed,
+        "recovery": recovery,
         "car": {"wheelbase": sim_cfg.wheelbase, "length": sim_cfg.length, "width": sim_cfg.width,
                 "rear_overhang": sim_cfg.rear_overhang, "max_steer_deg": sim_cfg.max_steer_deg},
         "frame_step_m": sim_cfg.expert_speed / sim_cfg.record_hz,

@@ -109,3 +109,36 @@ def test_no_maneuver_gives_none():
     body = next(b for b in scene.obstacles if b.kind == "car_body")
     inside = np.array([body.center[0], body.center[1], body.yaw])  # inside a parked car
     assert expert.plan_reverse_in(scene, inside, CFG) is None
+
+
+def test_recovery_tasks_start_displaced_and_end_parked():
+    """`sim.recovery_fraction`: about that share of tasks start off a maneuver of the expert,
+    displaced and turned within the configured bounds, from where a new collision-free maneuver
+    ends on the parked pose; with the default 0 no task is one."""
+    import dataclasses
+
+    from jparking.sim.generate import is_recovery_task
+
+    cfg = dataclasses.replace(CFG, recovery_fraction=0.5, recovery_offset_m=0.4, recovery_yaw_deg=12.0)
+    specs = [TaskSpec("train", i, "ABC"[i % 3], 0, "/nonexistent") for i in range(12)]
+    flags = [is_recovery_task(s, cfg) for s in specs]
+    assert 2 <= sum(flags) <= 10
+    assert not any(is_recovery_task(s, CFG) for s in specs)
+    checked = 0
+    for spec, flag in zip(specs, flags):
+        scene, start, man, frames, recovered = plan_task(spec, cfg, with_recovery_flag=True)
+        assert recovered <= flag
+        if not recovered:
+            continue
+        checked += 1
+        # the start is within the bounds of some pose of the original maneuver
+        _, _, _, original = plan_task(spec, CFG)
+        d = np.hypot(*(original[:, :2] - start[:2]).T)
+        k = int(np.argmin(d))
+        assert d[k] <= 0.4 + 0.11  # offset bound + the frame spacing
+        assert abs(math.degrees(wrap_angle(start[2] - original[k, 2]))) <= 12.0 + 3.0
+        # frames are aligned on the parked pose, so the first lies within one frame step of the start
+        assert np.hypot(*(frames[0, :2] - start[:2])) <= cfg.expert_speed / cfg.record_hz + 1e-6
+        np.testing.assert_allclose(frames[-1], scene.target_pose(cfg), atol=1e-6)
+        assert not vehicle.collisions(scene, frames, cfg, 0.0).any()
+    assert checked >= 2
