@@ -31,11 +31,14 @@ model:
   tf_de_heads: 4
   tf_de_layers: 2
   tf_de_ff: 256
-  # target_shape: oriented (the parked car's rectangle, heading included) was tried here and
-  # did worse in closed loop (PSR 6.7%, mostly overshooting into the back wall) than the
-  # reference's square (PSR 43.3%), so the quickstart keeps the square.
+  # The target as the parked car's rectangle (heading included), not the reference's square
+  # around the point: with the square, this small model ended ~45% of scene-A episodes in the
+  # slot but more than 10 degrees askew; knowing the slot's heading removes most of those
+  # (60 held-out episodes, same data: PSR 35% with the square after 8 epochs, 62% with the
+  # rectangle after 6; the plan clipped at the target, eval.clip_plan_at_target, in both).
+  target_shape: oriented
 train:
-  epochs: 8
+  epochs: 6
   batch_size: 16
   learning_rate: 1.0e-3
   val_every_epochs: 2

@@ -375,6 +375,11 @@ class EvalConfig:
     steer_kd: float = 0.0
     # Episodes run in parallel processes.
     workers: int = 2
+    # The model planner ends each plan where it passes closest to the target point (the point
+    # the network is given), so that the car never reverses past the target: the network's
+    # path gives the shape, the target the stop. Without it the car stops wherever the latest
+    # plan's noisy end lies, and since it only reverses, those ends ratchet it ever deeper.
+    clip_plan_at_target: bool = True
 
     def __post_init__(self):
         _positive(self, "episodes", "trajectory_pub_frequency", "target_speed", "timeout_s", "workers")

@@ -5,7 +5,8 @@ observation, a `Plan` in the ego frame of that moment, or None to keep driving t
 plan. The controller then tracks it with odometry until the next re-plan (SPEC §7).
 
 - `ModelPlanner`: the jparking network, from freshly rendered images and the target point
-  (all episodes of a batch in one jitted call, padded to a fixed batch so it compiles once).
+  (all episodes of a batch in one jitted call, padded to a fixed batch so it compiles once);
+  each plan ends where it passes closest to the target (`eval.clip_plan_at_target`).
 - `ExpertPlanner`: the oracle upper bound; it sees the scene and re-plans with the simulator's
   expert (`plan_reverse_in`) from the car's current world pose.
 - `StraightLinePlanner`: plans one straight reverse line at the start and keeps it (a planner
@@ -189,8 +190,26 @@ class ModelPlanner:
                 plans.append(Plan(np.zeros((1, 2)), None, np.zeros((0, 2))))
                 continue
             xy = np.concatenate([np.zeros((1, 2)), np.asarray(res["points"][i], np.float64)])
+            if self.cfg.eval.clip_plan_at_target:
+                xy = clip_at_closest_approach(xy, np.asarray(observations[i].target_ego, np.float64))
             plans.append(Plan(xy, None, np.asarray(res["raw_points"][i][:n], np.float64)))
         return plans
+
+
+def clip_at_closest_approach(xy: np.ndarray, point: np.ndarray) -> np.ndarray:
+    """The polyline xy (M, 2) up to where it passes closest to `point` (2,), ending exactly at
+    that closest point (the first one on a tie); one point when that is the start."""
+    xy = np.asarray(xy, np.float64)
+    if len(xy) < 2:
+        return xy
+    a, d = xy[:-1], np.diff(xy, axis=0)
+    dd = np.einsum("ij,ij->i", d, d)
+    s = np.clip(np.einsum("ij,ij->i", point - a, d) / np.maximum(dd, 1e-12), 0.0, 1.0)
+    q = a + s[:, None] * d
+    k = int(np.argmin(np.linalg.norm(q - point, axis=1)))
+    if k == 0 and s[0] == 0.0:
+        return xy[:1]
+    return np.concatenate([xy[:k + 1], q[k:k + 1]])
 
 
 PLANNERS = ("model", "expert")
