@@ -127,7 +127,10 @@ def markdown(report: dict) -> str:
             f"({m['device']}), jax {m['jax']}{' — quick' if report['quick'] else ''}", "",
             "| benchmark | figure | value | unit | reference / goal |", "|---|---|---:|---|---|"]
     every = ["", "All figures:", "", "| benchmark | figure | value |", "|---|---|---|"]
+    commands = ["", "Commands (configs under configs/, run from the repository root):", ""]
     for name, case in report["benchmarks"].items():
+        commands.append(f"- {name}: `python benchmarks/{case.get('command', '?')}`"
+                        + (f" ({case['wall_s']:g} s)" if "wall_s" in case else ""))
         if "error" in case:
             err = case["error"].splitlines()[-1][:120] if case["error"] else "?"
             head.append(f"| {name} | error | {err} | | |")
@@ -137,7 +140,7 @@ def markdown(report: dict) -> str:
         for label, val, unit, ref in headline_rows(name, dict(rows)):
             head.append(f"| {name} | {label} | {val:.4g} | {unit} | {ref} |")
         every.extend(f"| {name} | {key} | {val:g} |" for key, val in rows)
-    return "\n".join(head + every) + "\n"
+    return "\n".join(head + commands + every) + "\n"
 
 
 def main(argv=None) -> int:
