@@ -3,6 +3,7 @@
     python evaluate.py --workdir runs/NAME --out runs/NAME/eval
     python evaluate.py --workdir runs/NAME --checkpoint latest --episodes 60 --scenes A,B --open-loop --out DIR
     python evaluate.py --planner expert --episodes 30 --out runs/eval_expert   # no run needed
+    python evaluate.py --workdir runs/NAME --set eval.clip_plan_at_target=false --out DIR
 
 Writes report.json, report.md, bev_<outcome>.png and episodes.gif into --out (docs/metrics.md
 defines every number). All the work is `jparking.eval.run_evaluation`.
@@ -35,6 +36,8 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--gif-episodes", type=int, default=2, help="episodes animated in episodes.gif (0: none)")
     p.add_argument("--no-progress", action="store_true")
     p.add_argument("--out", help="output directory (default: <workdir>/eval)")
+    p.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
+                   help="override a value of the run's (or --config's) config, e.g. eval.clip_plan_at_target=false")
     return p.parse_args(argv)
 
 
@@ -55,12 +58,15 @@ def _main(args) -> int:
         if not args.workdir:
             raise ValueError("--planner model needs --workdir (a train.py run directory)")
         from jparking.train.checkpoint import load_for_inference
-        cfg = load_config(args.config) if args.config else None
+        cfg_path = Path(args.config) if args.config else Path(args.workdir) / "config.yaml"
+        if not cfg_path.is_file():
+            raise FileNotFoundError(f"{cfg_path}: not a jparking run directory (no config.yaml)")
+        cfg = load_config(cfg_path, args.set)
         cfg, variables = load_for_inference(args.workdir, args.checkpoint, cfg=cfg)
         data_dir = cfg.data.data_dir or str(Path(args.workdir) / "data")
     else:
         path = args.config or next((p for p in DEFAULT_WORLDS if Path(p).is_file()), None)
-        cfg = load_config(path)
+        cfg = load_config(path, args.set)
     if args.timeout is not None:
         import dataclasses
         cfg = cfg.replace(eval=dataclasses.replace(cfg.eval, timeout_s=args.timeout))

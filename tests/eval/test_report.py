@@ -106,3 +106,14 @@ def test_config_checkpoint_mismatch_is_a_clear_error(run_dir, tmp_path, capsys):
 def test_model_planner_needs_a_workdir(tmp_path, capsys):
     assert evaluate.main(["--out", str(tmp_path)]) == 2
     assert "--workdir" in capsys.readouterr().err
+
+
+def test_set_overrides_the_evaluation_config(tmp_path, capsys):
+    out = tmp_path / "expert"
+    rc = evaluate.main(["--planner", "expert", "--config", TINY, "--episodes", "1", "--scenes", "A",
+                        "--set", "eval.timeout_s=7", "--gif-episodes", "0", "--no-progress", "--out", str(out)])
+    assert rc == 0
+    assert "- timeout_s: 7.0" in (out / "report.md").read_text()
+    rc = evaluate.main(["--planner", "expert", "--config", TINY, "--set", "eval.no_such_key=1", "--out", str(out)])
+    assert rc == 2
+    assert "no_such_key" in capsys.readouterr().err
