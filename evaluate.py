@@ -58,11 +58,8 @@ def _main(args) -> int:
         if not args.workdir:
             raise ValueError("--planner model needs --workdir (a train.py run directory)")
         from jparking.train.checkpoint import load_for_inference
-        cfg_path = Path(args.config) if args.config else Path(args.workdir) / "config.yaml"
-        if not cfg_path.is_file():
-            raise FileNotFoundError(f"{cfg_path}: not a jparking run directory (no config.yaml)")
-        cfg = load_config(cfg_path, args.set)
-        cfg, variables = load_for_inference(args.workdir, args.checkpoint, cfg=cfg)
+        cfg = load_config(args.config, args.set) if args.config else None
+        cfg, variables = load_for_inference(args.workdir, args.checkpoint, cfg=cfg, overrides=args.set)
         data_dir = cfg.data.data_dir or str(Path(args.workdir) / "data")
     else:
         path = args.config or next((p for p in DEFAULT_WORLDS if Path(p).is_file()), None)

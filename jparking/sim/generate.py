@@ -42,6 +42,7 @@ import cv2
 import numpy as np
 
 from jparking import geometry
+from jparking.geometry import wrap_angle
 from jparking.config import SimConfig
 from jparking.sim import expert
 from jparking.sim.renderer import Renderer
@@ -100,20 +101,18 @@ def recovery_maneuver(scene, frames: np.ndarray, sim_cfg: SimConfig, rng: np.ran
         x, y, yaw = frames[int(rng.uniform(0.3, 0.85) * (len(frames) - 1))]
         off = rng.uniform(-1.0, 1.0) * sim_cfg.recovery_offset_m
         turn = math.radians(rng.uniform(-1.0, 1.0) * sim_cfg.recovery_yaw_deg)
-        start = np.array([x - math.sin(yaw) * off, y + math.cos(yaw) * off,
-                          math.atan2(math.sin(yaw + turn), math.cos(yaw + turn))])
+        start = np.array([x - math.sin(yaw) * off, y + math.cos(yaw) * off, float(wrap_angle(yaw + turn))])
         man = expert.plan_maneuver(scene, start, sim_cfg, rng=rng)
         if man is not None and man.length >= 1.5:
             return start, man
     return None
 
 
-def plan_task(spec: TaskSpec, sim_cfg: SimConfig, max_starts: int = 30, max_scenes: int = 20,
-              with_recovery_flag: bool = False):
-    """(scene, start, maneuver, frames (F, 3)) of a task, retrying starts, then lots (and
-    whether it became a recovery task, with `with_recovery_flag`). A recovery task
-    (`is_recovery_task`) starts from a displaced pose along the maneuver found, keeping the
-    maneuver itself when no displaced start can be planned."""
+def plan_task(spec: TaskSpec, sim_cfg: SimConfig, max_starts: int = 30, max_scenes: int = 20):
+    """(scene, start, maneuver, frames (F, 3), recovery) of a task, retrying starts, then lots.
+    A recovery task (`is_recovery_task`) starts from a displaced pose along the maneuver found;
+    `recovery` is False when it is not one or no displaced start could be planned (the
+    maneuver found is kept then)."""
     step = sim_cfg.expert_speed / sim_cfg.record_hz
     for attempt in range(max_scenes):
         sseed = scene_seed(spec.seed, spec.split, spec.index, attempt)
@@ -136,14 +135,13 @@ def plan_task(spec: TaskSpec, sim_cfg: SimConfig, max_starts: int = 30, max_scen
                     if rec is not None:
                         start, man = rec
                         frames = _frames(man, step)
-                out = (scene, start, man, frames)
-                return (*out, rec is not None) if with_recovery_flag else out
+                return scene, start, man, frames, rec is not None
     raise RuntimeError(f"{spec.split} task {spec.index}: no valid maneuver after {max_scenes} lots")
 
 
 def write_task(spec: TaskSpec, sim_cfg: SimConfig) -> str:
     """Render and write one task; returns its folder. Written to a temporary folder first."""
-    scene, start, man, frames, recovery = plan_task(spec, sim_cfg, with_recovery_flag=True)
+    scene, start, man, frames, recovery = plan_task(spec, sim_cfg)
     side = "left" if expert.yaw_change(frames) > 0 else "right"
     final = Path(spec.out_dir) / spec.split / f"scene_{spec.scene_type}" / f"task_{spec.index:04d}_{side}"
     tmp = final.with_name(final.name + ".partial")

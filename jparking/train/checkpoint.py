@@ -93,8 +93,10 @@ def resolve_checkpoint(workdir: str | Path, checkpoint: str = "best") -> Path:
     return path
 
 
-def load_for_inference(workdir: str | Path, checkpoint: str = "best", cfg: Config | None = None):
-    """(cfg, variables) of a run: its config.yaml and the params + batch_stats of a checkpoint.
+def load_for_inference(workdir: str | Path, checkpoint: str = "best", cfg: Config | None = None,
+                       overrides: list[str] | tuple[str, ...] = ()):
+    """(cfg, variables) of a run: its config.yaml (with `key=value` overrides, unless `cfg` is
+    given) and the params + batch_stats of a checkpoint.
 
     A missing run, config or checkpoint is a FileNotFoundError; a checkpoint whose tree does not
     match the config's network is a ValueError naming both.
@@ -107,7 +109,7 @@ def load_for_inference(workdir: str | Path, checkpoint: str = "best", cfg: Confi
         if not cfg_path.is_file():
             raise FileNotFoundError(f"{cfg_path}: not a jparking run directory (no config.yaml)")
         try:
-            cfg = load_config(cfg_path)
+            cfg = load_config(cfg_path, overrides)
         except ConfigError as e:
             raise ValueError(str(e)) from None
     step_dir = resolve_checkpoint(workdir, checkpoint)

@@ -76,7 +76,7 @@ def test_side_picks_the_turn_direction():
 
 def test_waypoints_stay_in_the_bev_range():
     for i, st in enumerate("ABC"):
-        scene, start, man, frames = plan_task(TaskSpec("train", i, st, 0, "/nonexistent"), CFG)
+        scene, start, man, frames, _ = plan_task(TaskSpec("train", i, st, 0, "/nonexistent"), CFG)
         change = math.degrees(expert.yaw_change(frames))
         assert 50 <= abs(change) <= 135
         last = len(frames) - 1
@@ -126,13 +126,13 @@ def test_recovery_tasks_start_displaced_and_end_parked():
     assert not any(is_recovery_task(s, CFG) for s in specs)
     checked = 0
     for spec, flag in zip(specs, flags):
-        scene, start, man, frames, recovered = plan_task(spec, cfg, with_recovery_flag=True)
+        scene, start, man, frames, recovered = plan_task(spec, cfg)
         assert recovered <= flag
         if not recovered:
             continue
         checked += 1
         # the start is within the bounds of some pose of the original maneuver
-        _, _, _, original = plan_task(spec, CFG)
+        _, _, _, original, _ = plan_task(spec, CFG)
         d = np.hypot(*(original[:, :2] - start[:2]).T)
         k = int(np.argmin(d))
         assert d[k] <= 0.4 + 0.11  # offset bound + the frame spacing
