@@ -18,6 +18,7 @@ Parameter layout (for a PyTorch-checkpoint converter):
 
 from __future__ import annotations
 
+import functools
 import math
 from typing import Any, Sequence
 
@@ -115,22 +116,109 @@ class DepthwiseConv2d(nn.Module):
         return depthwise_shifted(x, w[:, :, 0, :], s, self.padding)
 
 
-def depthwise_shifted(x_bhwc: jax.Array, w_kkc: jax.Array, stride: int, padding: Padding) -> jax.Array:
-    """Depthwise convolution as a sum of shifted strided slices (a loop over the k·k taps)."""
+def _depthwise_forward(x_bhwc: jax.Array, w_kkc: jax.Array, stride: int, padding: Padding) -> jax.Array:
+    """Depthwise convolution as a sum of shifted strided slices (a loop over the kh·kw taps)."""
     (pt, pb), (pl, pr) = padding
     x = jnp.pad(x_bhwc, ((0, 0), (pt, pb), (pl, pr), (0, 0)))
-    k = w_kkc.shape[0]
+    kh, kw = w_kkc.shape[:2]
     b, hp, wp, c = x.shape
-    ho = (hp - k) // stride + 1
-    wo = (wp - k) // stride + 1
+    ho = (hp - kh) // stride + 1
+    wo = (wp - kw) // stride + 1
     out = None
-    for i in range(k):
-        for j in range(k):
+    for i in range(kh):
+        for j in range(kw):
             tap = jax.lax.slice(x, (0, i, j, 0), (b, i + (ho - 1) * stride + 1, j + (wo - 1) * stride + 1, c),
                                 (1, stride, stride, 1))
             term = tap * w_kkc[i, j]
             out = term if out is None else out + term
     return out
+
+
+@functools.partial(jax.custom_vjp, nondiff_argnums=(2, 3))
+def depthwise_shifted(x_bhwc: jax.Array, w_kkc: jax.Array, stride: int, padding: Padding) -> jax.Array:
+    """Depthwise convolution (B, H, W, C) * (k, k, C) as a sum of k·k shifted strided slices.
+
+    Its gradient is hand-written (`_depthwise_bwd`): differentiating the slice sum directly makes
+    XLA on CPU store every tap's slice in the forward pass and reduce each one separately over
+    B·H·W, ≈ 3-5× slower than the forward and backward below.
+    """
+    return _depthwise_forward(x_bhwc, w_kkc, stride, padding)
+
+
+def _depthwise_fwd(x_bhwc, w_kkc, stride, padding):
+    return _depthwise_forward(x_bhwc, w_kkc, stride, padding), (x_bhwc, w_kkc)
+
+
+def _depthwise_input_grad(g_bhwc: jax.Array, w_kkc: jax.Array, stride: int, padded_hw: tuple[int, int]):
+    """Gradient w.r.t. the padded input: the transposed convolution, one stride-1 depthwise
+    convolution per output phase (rows ≡ a, columns ≡ a' mod stride) with the sub-kernel
+    w[a::s, a'::s] flipped, so no multiply lands on an inserted zero."""
+    k, s = w_kkc.shape[0], stride
+    hp, wp = padded_hw
+    ph, pw = -(-hp // s), -(-wp // s)  # rows / columns per phase
+    ho, wo = g_bhwc.shape[1:3]
+    phases = []
+    for a in range(s):
+        row = []
+        for a2 in range(s):
+            sub = w_kkc[a::s, a2::s][::-1, ::-1]
+            ka, kb = sub.shape[:2]
+            g = jnp.pad(g_bhwc, ((0, 0), (ka - 1, max(ph - ho, 0)), (kb - 1, max(pw - wo, 0)), (0, 0)))
+            row.append(_depthwise_forward(g, sub, 1, ((0, 0), (0, 0)))[:, :ph, :pw])
+        phases.append(jnp.stack(row, axis=3))  # (B, ph, pw, s, C)
+    if s == 1:
+        return phases[0][:, :, :, 0]
+    b, c = g_bhwc.shape[0], g_bhwc.shape[-1]
+    inter = jnp.stack(phases, axis=2)  # (B, ph, s, pw, s, C)
+    return inter.reshape(b, ph * s, pw * s, c)[:, :hp, :wp]
+
+
+def _depthwise_weight_grad(xp_bhwc: jax.Array, g_bhwc: jax.Array, k: int, stride: int) -> jax.Array:
+    """Σ_{b,h,w} xp[b, h·s+i, w·s+j, c] · g[b, h, w, c] for every tap (i, j).
+
+    XLA's CPU reductions over B·H·W are slow and its elementwise loops are not, so this is a scan
+    over blocks of up to 16 output rows whose body adds, for each tap, the block's row products
+    into a (W, C) partial sum (k·k separate carries: a stacked carry was 2-5× slower, as were
+    smaller blocks); the partial sums are reduced over W at the end.
+    """
+    s = stride
+    b, ho, wo, c = g_bhwc.shape
+    rows = min(16, ho)
+    blocks = -(-ho // rows)
+    extra = blocks * rows - ho  # zero rows of g contribute nothing
+    g_all = jnp.pad(g_bhwc, ((0, 0), (0, extra), (0, 0), (0, 0)))
+    need = (blocks * rows - 1) * s + k  # padded-input rows the last block reads
+    xp_all = jnp.pad(xp_bhwc, ((0, 0), (0, max(need - xp_bhwc.shape[1], 0)), (0, 0), (0, 0)))
+
+    def body(acc, idx):
+        bi, r0 = idx // blocks, (idx % blocks) * rows
+        g = jax.lax.dynamic_slice(g_all, (bi, r0, 0, 0), (1, rows, wo, c))[0].astype(jnp.float32)
+        x = jax.lax.dynamic_slice(xp_all, (bi, r0 * s, 0, 0), (1, (rows - 1) * s + k, xp_all.shape[2], c))[0]
+        new = []
+        for t, part in enumerate(acc):
+            i, j = divmod(t, k)
+            for r in range(rows):
+                xs = jax.lax.slice(x, (r * s + i, j, 0), (r * s + i + 1, j + (wo - 1) * s + 1, c), (1, s, 1))[0]
+                part = part + xs.astype(jnp.float32) * g[r]
+            new.append(part)
+        return tuple(new), None
+
+    init = tuple(jnp.zeros((wo, c), jnp.float32) for _ in range(k * k))
+    acc, _ = jax.lax.scan(body, init, jnp.arange(b * blocks))
+    return jnp.stack([part.sum(axis=0) for part in acc]).reshape(k, k, c)
+
+
+def _depthwise_bwd(stride, padding, res, g_bhwc):
+    x, w = res
+    (pt, pb), (pl, pr) = padding
+    xp = jnp.pad(x, ((0, 0), (pt, pb), (pl, pr), (0, 0)))
+    gw = _depthwise_weight_grad(xp, g_bhwc, w.shape[0], stride).astype(w.dtype)
+    gxp = _depthwise_input_grad(g_bhwc, w, stride, xp.shape[1:3])
+    gx = gxp[:, pt:pt + x.shape[1], pl:pl + x.shape[2]].astype(x.dtype)
+    return gx, gw
+
+
+depthwise_shifted.defvjp(_depthwise_fwd, _depthwise_bwd)
 
 
 class BatchNorm(nn.Module):

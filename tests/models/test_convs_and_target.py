@@ -43,6 +43,30 @@ def test_depthwise_shifted_equals_grouped_conv(k, s, pad):
     np.testing.assert_allclose(depthwise_shifted(x, w[:, :, 0], s, pad), ref, atol=1e-4)
 
 
+@pytest.mark.parametrize("shape,k,s,pad", [((2, 12, 12, 5), 3, 1, ((1, 1), (1, 1))),
+                                           ((1, 37, 21, 3), 5, 2, ((2, 2), (2, 2))),  # 19 output rows: 2 blocks
+                                           ((2, 34, 34, 4), 3, 2, ((0, 1), (0, 1))),  # TF-same, asymmetric
+                                           ((1, 20, 18, 3), 5, 2, ((1, 2), (1, 2))),
+                                           ((1, 40, 9, 2), 3, 1, ((1, 1), (1, 1)))])  # 40 rows: 3 blocks, padded
+def test_depthwise_shifted_gradient_equals_grouped_conv_gradient(shape, k, s, pad):
+    """The hand-written backward (phase-split input gradient, row-block weight gradient) against
+    autodiff of XLA's grouped convolution, on odd sizes that exercise every edge case."""
+    rng = np.random.default_rng(1)
+    x = jnp.asarray(rng.normal(size=shape), jnp.float32)
+    w = jnp.asarray(rng.normal(size=(k, k, shape[-1])), jnp.float32)
+    y_shape = jax.eval_shape(lambda a, b: depthwise_shifted(a, b, s, pad), x, w).shape
+    cot = jnp.asarray(rng.normal(size=y_shape), jnp.float32)
+
+    def grouped(a, b):
+        return jax.lax.conv_general_dilated(a, b[:, :, None], (s, s), pad, dimension_numbers=("NHWC", "HWIO", "NHWC"),
+                                            feature_group_count=shape[-1], precision="highest")
+
+    _, vjp_ref = jax.vjp(grouped, x, w)
+    _, vjp = jax.vjp(lambda a, b: depthwise_shifted(a, b, s, pad), x, w)
+    for got, want in zip(jax.jit(vjp)(cot), vjp_ref(cot)):
+        np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-4)
+
+
 def test_resize_matches_pytorch_bilinear_align_corners_false():
     torch = pytest.importorskip("torch")
     rng = np.random.default_rng(0)
