@@ -13,7 +13,9 @@ LayerNorm (eps 1e-5) run in float32. There is no final norm.
 KV cache (`KVCache`): an explicit pytree holding, per layer, the self-attention keys/values of
 all positions written so far (fixed capacity T_max) and the cross-attention keys/values of the
 memory (projected once), plus which cached keys are valid (written and not PAD) and the write
-index. `TransformerDecoder.__call__(x, memory, ..., cache)` returns (y, new cache); pass
+index. Keys are stored (B, H, K, S) and values (B, H, S, K), the layouts the two attention
+matmuls read directly: with keys (B, S, H, K), XLA on CPU re-laid-out every cached key of every
+layer at every decoding step (a third of the decode time at batch 1). `TransformerDecoder.__call__(x, memory, ..., cache)` returns (y, new cache); pass
 `memory=None` with a cache whose cross keys are already filled.
 
 Parameter names (for a converter): torch `layers.N.self_attn.in_proj_weight` (3E, E) packs
@@ -42,18 +44,19 @@ class KVCache:
     """Decoder state for incremental decoding: one array per layer (tuples of length L), so a
     step updates each layer's keys in place instead of restacking them."""
 
-    self_k: tuple[jax.Array, ...]  # L × (B, T_max, H, K)
-    self_v: tuple[jax.Array, ...]  # L × (B, T_max, H, K)
-    cross_k: tuple[jax.Array, ...]  # L × (B, S, H, K)
-    cross_v: tuple[jax.Array, ...]  # L × (B, S, H, K)
+    self_k: tuple[jax.Array, ...]  # L × (B, H, K, T_max)
+    self_v: tuple[jax.Array, ...]  # L × (B, H, T_max, K)
+    cross_k: tuple[jax.Array, ...]  # L × (B, H, K, S)
+    cross_v: tuple[jax.Array, ...]  # L × (B, H, S, K)
     key_valid: jax.Array  # (B, T_max) bool: position written and its token is not PAD
     index: jax.Array  # () int32: positions written so far
 
     @classmethod
     def zeros(cls, layers: int, batch: int, capacity: int, memory_len: int, heads: int, head_dim: int,
               dtype: Any = jnp.float32) -> "KVCache":
-        kv = lambda n: tuple(jnp.zeros((batch, n, heads, head_dim), dtype) for _ in range(layers))
-        return cls(kv(capacity), kv(capacity), kv(memory_len), kv(memory_len),
+        k = lambda n: tuple(jnp.zeros((batch, heads, head_dim, n), dtype) for _ in range(layers))
+        v = lambda n: tuple(jnp.zeros((batch, heads, n, head_dim), dtype) for _ in range(layers))
+        return cls(k(capacity), v(capacity), k(memory_len), v(memory_len),
                    jnp.zeros((batch, capacity), bool), jnp.zeros((), jnp.int32))
 
 
@@ -76,21 +79,23 @@ class MultiHeadAttention(nn.Module):
         return x.reshape(x.shape[:-1] + (self.heads, self.dim // self.heads))
 
     def project_kv(self, kv_bse: jax.Array) -> tuple[jax.Array, jax.Array]:
-        """Keys and values (B, S, H, K) of a key/value sequence."""
-        return self._split(self.k_proj(kv_bse)), self._split(self.v_proj(kv_bse))
+        """Keys (B, H, K, S) and values (B, H, S, K) of a key/value sequence."""
+        k = self._split(self.k_proj(kv_bse)).transpose(0, 2, 3, 1)
+        return k, self._split(self.v_proj(kv_bse)).transpose(0, 2, 1, 3)
 
-    def attend(self, q_bte: jax.Array, k_bshk: jax.Array, v_bshk: jax.Array, mask_bqs: jax.Array | None,
+    def attend(self, q_bte: jax.Array, k_bhks: jax.Array, v_bhsk: jax.Array, mask_bqs: jax.Array | None,
                train: bool) -> jax.Array:
-        """Attention of queries (B, T, E) over given keys/values; mask (B, T, S) True = attend."""
+        """Attention of queries (B, T, E) over keys (B, H, K, S) and values (B, H, S, K);
+        mask (B, T, S) True = attend."""
         q = self._split(self.q_proj(q_bte))
         scale = (self.dim // self.heads) ** -0.5
-        logits = jnp.einsum("bthk,bshk->bhts", q, k_bshk.astype(q.dtype),
+        logits = jnp.einsum("bthk,bhks->bhts", q, k_bhks.astype(q.dtype),
                             preferred_element_type=jnp.float32) * scale
         if mask_bqs is not None:
             logits = jnp.where(mask_bqs[:, None], logits, _NEG)
         probs = jax.nn.softmax(logits, axis=-1)
         probs = self.attn_drop(probs, deterministic=not train)
-        out = jnp.einsum("bhts,bshk->bthk", probs.astype(self.dtype), v_bshk.astype(self.dtype))
+        out = jnp.einsum("bhts,bhsk->bthk", probs.astype(self.dtype), v_bhsk.astype(self.dtype))
         return self.out_proj(out.reshape(out.shape[:2] + (self.dim,)))
 
     def __call__(self, q_bte, kv_bse, mask_bqs=None, train: bool = False):
@@ -127,8 +132,8 @@ class DecoderLayer(nn.Module):
         else:
             k_new, v_new = self.self_attn.project_kv(x)
             idx = cache["index"]
-            sk = jax.lax.dynamic_update_slice_in_dim(cache["self_k"], k_new.astype(cache["self_k"].dtype), idx, 1)
-            sv = jax.lax.dynamic_update_slice_in_dim(cache["self_v"], v_new.astype(cache["self_v"].dtype), idx, 1)
+            sk = jax.lax.dynamic_update_slice_in_dim(cache["self_k"], k_new.astype(cache["self_k"].dtype), idx, 3)
+            sv = jax.lax.dynamic_update_slice_in_dim(cache["self_v"], v_new.astype(cache["self_v"].dtype), idx, 2)
             if memory is None:
                 ck, cv = cache["cross_k"], cache["cross_v"]
             else:
