@@ -37,6 +37,8 @@ def synthetic_batch(cfg, batch: int, rng: np.random.Generator) -> dict:
         "intrinsics": np.broadcast_to(k, (batch, 4, 3, 3)).astype(np.float32),
         "extrinsics": np.broadcast_to(v2c, (batch, 4, 4, 4)).astype(np.float32),
         "target": pts[:, -1].copy(),
+        # the parked heading (read by model.target_shape: oriented), here the last segment's
+        "target_yaw": np.arctan2(*(pts[:, -1] - pts[:, -2]).T[::-1]).astype(np.float32),
         "tokens": seq.astype(np.int32),
         "points": pts,
         "num_points": np.full((batch,), cfg.data.num_points, np.int32),

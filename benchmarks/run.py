@@ -5,7 +5,9 @@
 Each benchmark runs in its own subprocess (a fresh JAX runtime, its own compile) and writes its
 JSON; this script gathers them with the machine, backend, jax version and configs into `--out`
 and prints a markdown table (also written next to it as .md). `--quick` shrinks every case so
-the whole run fits in about 5 minutes on 2 CPU cores; the full run times the B4 network too.
+the whole run fits in about 5 minutes on 2 CPU cores; the full run times the B4 network too, and
+the PyTorch reference network on the same machine (`bench_torch_reference.py`, when the torch
+extra is installed), the baseline of the B4 speed goals.
 """
 
 from __future__ import annotations
@@ -42,7 +44,14 @@ def cases(quick: bool) -> dict[str, list[str]]:
         "train_b4": ["bench_train.py", "--config", "configs/parkinge2e.yaml", "--batch", "1", "--steps", "3"],
         "closed_loop": ["bench_closed_loop.py", "--episodes", "12", "--workers", "1", "2",
                         "--config", "configs/quickstart.yaml"],
+        # the baseline of the B4 goals, on this machine (needs the torch extra)
+        "torch_reference": ["bench_torch_reference.py", "--steps", "3", "--repeats", "3"],
     }
+
+
+def has_torch_extra() -> bool:
+    import importlib.util
+    return all(importlib.util.find_spec(m) is not None for m in ("torch", "efficientnet_pytorch"))
 
 
 def run_case(name: str, argv: list[str], out_dir: Path, timeout: float) -> dict:
@@ -88,19 +97,27 @@ HEADLINES = [
     ("model", "decode_60.cached.median_ms", lambda f, i: "decode 60 tokens, KV cache, batch 1", "ms",
      "B4 goal 30"),
     ("model", "decode_60.uncached.median_ms", lambda f, i: "decode 60 tokens, uncached, batch 1", "ms",
-     "B4 reference ≈ 520"),
+     "B4 reference ≈ 520 (AVX-512)"),
     ("model", "plan.encoder.median_ms", lambda f, i: "encoder (images + target → fused BEV), batch 1", "ms",
-     "B4 reference ≈ 410"),
+     "B4 reference ≈ 410 (AVX-512)"),
     ("model", "plan.plan.median_ms", lambda f, i: "plan (encoder, decode, smoothing), batch 1", "ms",
-     "B4 goal 250, reference ≈ 1000"),
+     "B4 goal 250, reference ≈ 1000 (AVX-512)"),
     ("train", "samples_per_s", lambda f, i: f"training step, batch {f['batch']:g}", "samples/s",
-     "B4 batch 1: reference 0.53, goal ≥ 1.06"),
+     "B4 batch 1: goal ≥ 2× torch_reference"),
     ("train", "step_s", lambda f, i: f"training step time, batch {f['batch']:g}", "s",
-     "B4 batch 1: reference ≈ 1.9"),
+     "B4 batch 1: reference ≈ 1.9 (AVX-512)"),
     ("train", "compile_s", lambda f, i: "training step compile", "s", ""),
     ("closed_loop", "results[{i}].episodes_per_min",
      lambda f, i: f"closed loop, {f[f'results[{i}].workers']:g} worker(s)", "episodes/min", ""),
     ("closed_loop", "results[{i}].psr", lambda f, i: "closed loop PSR (expert planner: 100 expected)", "%", ""),
+    ("torch_reference", "train_samples_per_s",
+     lambda f, i: f"PyTorch reference, training step, batch {f['batch']:g}", "samples/s", "this machine"),
+    ("torch_reference", "train_step_s",
+     lambda f, i: f"PyTorch reference, training step time, batch {f['batch']:g}", "s", "this machine"),
+    ("torch_reference", "encode_ms", lambda f, i: "PyTorch reference, encoder, batch 1", "ms", "this machine"),
+    ("torch_reference", "decode_60_uncached_ms",
+     lambda f, i: "PyTorch reference, 60 uncached decoder steps, batch 1", "ms", "this machine"),
+    ("torch_reference", "plan_ms", lambda f, i: "PyTorch reference, plan, batch 1", "ms", "this machine"),
 ]
 
 
@@ -155,6 +172,10 @@ def main(argv=None) -> int:
     chosen = cases(args.quick)
     if args.only:
         chosen = {k: v for k, v in chosen.items() if k in args.only.split(",")}
+    if "torch_reference" in chosen and not has_torch_extra():
+        print("skipping torch_reference: needs the torch extra (pip install torch==2.13.0 "
+              "efficientnet_pytorch==0.7.1)", flush=True)
+        del chosen["torch_reference"]
     cpu = platform.processor() or platform.machine()
     try:
         for line in Path("/proc/cpuinfo").read_text().splitlines():

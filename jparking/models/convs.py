@@ -78,14 +78,57 @@ class Conv2d(nn.Module):
         w = kernel.astype(self.dtype)
         if k == 1 and self.padding == ((0, 0), (0, 0)):
             y = jnp.einsum("bhwi,io->bhwo", x[:, ::s, ::s], w[0, 0])
+        elif s > 1 and self.dilation == 1 and jax.default_backend() == "cpu":
+            y = strided_conv2d(x, w, s, self.padding)
         else:
-            y = jax.lax.conv_general_dilated(
-                x, w, window_strides=(s, s), padding=self.padding, rhs_dilation=(self.dilation,) * 2,
-                dimension_numbers=("NHWC", "HWIO", "NHWC"))
+            y = _conv2d(x, w, s, self.padding, self.dilation)
         if self.use_bias:
             bias = self.param("bias", nn.initializers.zeros, (self.features,), jnp.float32)
             y = y + bias.astype(self.dtype)
         return y
+
+
+def _conv2d(x_bhwc, w_hwio, stride: int, padding: Padding, dilation: int = 1):
+    return jax.lax.conv_general_dilated(x_bhwc, w_hwio, window_strides=(stride, stride), padding=padding,
+                                        rhs_dilation=(dilation, dilation),
+                                        dimension_numbers=("NHWC", "HWIO", "NHWC"))
+
+
+@functools.partial(jax.custom_vjp, nondiff_argnums=(2, 3))
+def strided_conv2d(x_bhwc: jax.Array, w_hwio: jax.Array, stride: int, padding: Padding) -> jax.Array:
+    """A strided convolution (NHWC, HWIO) with a hand-written backward for XLA on CPU, whose own
+    is slow for strided convolutions and grows much faster than the batch (the BEV encoders'
+    7×7/2 conv on 256²×64: kernel gradient 0.30 s at batch 1 but 4.7 s at batch 4): the kernel
+    gradient is one matmul per tap, Σ_n x_tap[n, i]·g[n, o] over the B·H·W output positions,
+    and the input gradient is split by output phase (`_strided_transpose`). Used by `Conv2d`
+    on CPU; the forward is XLA's convolution."""
+    return _conv2d(x_bhwc, w_hwio, stride, padding)
+
+
+def _strided_conv2d_fwd(x_bhwc, w_hwio, stride, padding):
+    return _conv2d(x_bhwc, w_hwio, stride, padding), (x_bhwc, w_hwio)
+
+
+def _strided_conv2d_bwd(stride, padding, res, g_bhwo):
+    x, w = res
+    s = stride
+    (pt, pb), (pl, pr) = padding
+    xp = jnp.pad(x, ((0, 0), (pt, pb), (pl, pr), (0, 0)))
+    kh, kw, ci, co = w.shape
+    b, ho, wo, _ = g_bhwo.shape
+    g = g_bhwo.reshape(-1, co)
+    taps = [[jnp.einsum("ni,no->io", jax.lax.slice(xp, (0, i, j, 0), (b, i + (ho - 1) * s + 1, j + (wo - 1) * s + 1, ci),
+                                                    (1, s, s, 1)).reshape(-1, ci), g,
+                        preferred_element_type=jnp.float32) for j in range(kw)] for i in range(kh)]
+    gw = jnp.stack([jnp.stack(row) for row in taps]).astype(w.dtype)
+    # phase (a, a2) correlates g with w[a::s, a2::s] flipped, in and out channels swapped
+    gxp = _strided_transpose(g_bhwo, (kh, kw), s, xp.shape[1:3],
+                             lambda gp, a, a2: _conv2d(gp, w[a::s, a2::s][::-1, ::-1].swapaxes(2, 3), 1,
+                                                       ((0, 0), (0, 0))))
+    return gxp[:, pt:pt + x.shape[1], pl:pl + x.shape[2]].astype(x.dtype), gw
+
+
+strided_conv2d.defvjp(_strided_conv2d_fwd, _strided_conv2d_bwd)
 
 
 class DepthwiseConv2d(nn.Module):
@@ -149,11 +192,14 @@ def _depthwise_fwd(x_bhwc, w_kkc, stride, padding):
     return _depthwise_forward(x_bhwc, w_kkc, stride, padding), (x_bhwc, w_kkc)
 
 
-def _depthwise_input_grad(g_bhwc: jax.Array, w_kkc: jax.Array, stride: int, padded_hw: tuple[int, int]):
-    """Gradient w.r.t. the padded input: the transposed convolution, one stride-1 depthwise
-    convolution per output phase (rows ≡ a, columns ≡ a' mod stride) with the sub-kernel
-    w[a::s, a'::s] flipped, so no multiply lands on an inserted zero."""
-    k, s = w_kkc.shape[0], stride
+def _strided_transpose(g_bhwc: jax.Array, kernel_hw: tuple[int, int], stride: int,
+                       padded_hw: tuple[int, int], phase_conv) -> jax.Array:
+    """Gradient w.r.t. the padded input of a stride-s correlation with a kh×kw kernel: the
+    transposed convolution as one stride-1 convolution per output phase (rows ≡ a, columns ≡ a'
+    mod s) with the sub-kernel w[a::s, a'::s] flipped, so no multiply lands on an inserted zero
+    (XLA's CPU transposed convolution dilates the input instead: 2-4× slower here).
+    `phase_conv(g_padded, a, a2)` runs phase (a, a2)'s valid stride-1 convolution."""
+    (kh, kw), s = kernel_hw, stride
     hp, wp = padded_hw
     ph, pw = -(-hp // s), -(-wp // s)  # rows / columns per phase
     ho, wo = g_bhwc.shape[1:3]
@@ -161,14 +207,14 @@ def _depthwise_input_grad(g_bhwc: jax.Array, w_kkc: jax.Array, stride: int, padd
     for a in range(s):
         row = []
         for a2 in range(s):
-            sub = w_kkc[a::s, a2::s][::-1, ::-1]
-            ka, kb = sub.shape[:2]
+            ka, kb = len(range(a, kh, s)), len(range(a2, kw, s))
+            assert ka and kb, "stride larger than the kernel"
             g = jnp.pad(g_bhwc, ((0, 0), (ka - 1, max(ph - ho, 0)), (kb - 1, max(pw - wo, 0)), (0, 0)))
-            row.append(_depthwise_forward(g, sub, 1, ((0, 0), (0, 0)))[:, :ph, :pw])
+            row.append(phase_conv(g, a, a2)[:, :ph, :pw])
         phases.append(jnp.stack(row, axis=3))  # (B, ph, pw, s, C)
     if s == 1:
         return phases[0][:, :, :, 0]
-    b, c = g_bhwc.shape[0], g_bhwc.shape[-1]
+    b, c = phases[0].shape[0], phases[0].shape[-1]
     inter = jnp.stack(phases, axis=2)  # (B, ph, s, pw, s, C)
     return inter.reshape(b, ph * s, pw * s, c)[:, :hp, :wp]
 
@@ -213,7 +259,9 @@ def _depthwise_bwd(stride, padding, res, g_bhwc):
     (pt, pb), (pl, pr) = padding
     xp = jnp.pad(x, ((0, 0), (pt, pb), (pl, pr), (0, 0)))
     gw = _depthwise_weight_grad(xp, g_bhwc, w.shape[0], stride).astype(w.dtype)
-    gxp = _depthwise_input_grad(g_bhwc, w, stride, xp.shape[1:3])
+    s = stride
+    gxp = _strided_transpose(g_bhwc, w.shape[:2], s, xp.shape[1:3],
+                             lambda g, a, a2: _depthwise_forward(g, w[a::s, a2::s][::-1, ::-1], 1, ((0, 0), (0, 0))))
     gx = gxp[:, pt:pt + x.shape[1], pl:pl + x.shape[2]].astype(x.dtype)
     return gx, gw
 
