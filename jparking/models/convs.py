@@ -112,8 +112,7 @@ def _strided_conv2d_fwd(x_bhwc, w_hwio, stride, padding):
 def _strided_conv2d_bwd(stride, padding, res, g_bhwo):
     x, w = res
     s = stride
-    (pt, pb), (pl, pr) = padding
-    xp = jnp.pad(x, ((0, 0), (pt, pb), (pl, pr), (0, 0)))
+    xp = jnp.pad(x, ((0, 0), *padding, (0, 0)))
     kh, kw, ci, co = w.shape
     b, ho, wo, _ = g_bhwo.shape
     g = g_bhwo.reshape(-1, co)
@@ -122,10 +121,10 @@ def _strided_conv2d_bwd(stride, padding, res, g_bhwo):
                         preferred_element_type=jnp.float32) for j in range(kw)] for i in range(kh)]
     gw = jnp.stack([jnp.stack(row) for row in taps]).astype(w.dtype)
     # phase (a, a2) correlates g with w[a::s, a2::s] flipped, in and out channels swapped
-    gxp = _strided_transpose(g_bhwo, (kh, kw), s, xp.shape[1:3],
-                             lambda gp, a, a2: _conv2d(gp, w[a::s, a2::s][::-1, ::-1].swapaxes(2, 3), 1,
-                                                       ((0, 0), (0, 0))))
-    return gxp[:, pt:pt + x.shape[1], pl:pl + x.shape[2]].astype(x.dtype), gw
+    gx = _strided_transpose(g_bhwo, (kh, kw), s, padding, x.shape[1:3],
+                            lambda gp, a, a2: _conv2d(gp, w[a::s, a2::s][::-1, ::-1].swapaxes(2, 3), 1,
+                                                      ((0, 0), (0, 0))))
+    return gx.astype(x.dtype), gw
 
 
 strided_conv2d.defvjp(_strided_conv2d_fwd, _strided_conv2d_bwd)
@@ -192,15 +191,16 @@ def _depthwise_fwd(x_bhwc, w_kkc, stride, padding):
     return _depthwise_forward(x_bhwc, w_kkc, stride, padding), (x_bhwc, w_kkc)
 
 
-def _strided_transpose(g_bhwc: jax.Array, kernel_hw: tuple[int, int], stride: int,
-                       padded_hw: tuple[int, int], phase_conv) -> jax.Array:
-    """Gradient w.r.t. the padded input of a stride-s correlation with a kh×kw kernel: the
-    transposed convolution as one stride-1 convolution per output phase (rows ≡ a, columns ≡ a'
-    mod s) with the sub-kernel w[a::s, a'::s] flipped, so no multiply lands on an inserted zero
-    (XLA's CPU transposed convolution dilates the input instead: 2-4× slower here).
+def _strided_transpose(g_bhwc: jax.Array, kernel_hw: tuple[int, int], stride: int, padding: Padding,
+                       input_hw: tuple[int, int], phase_conv) -> jax.Array:
+    """Gradient w.r.t. the (unpadded, H×W) input of a stride-s correlation with a kh×kw kernel:
+    the transposed convolution as one stride-1 convolution per output phase (rows ≡ a, columns
+    ≡ a' mod s) with the sub-kernel w[a::s, a'::s] flipped, so no multiply lands on an inserted
+    zero (XLA's CPU transposed convolution dilates the input instead: 2-4× slower here).
     `phase_conv(g_padded, a, a2)` runs phase (a, a2)'s valid stride-1 convolution."""
     (kh, kw), s = kernel_hw, stride
-    hp, wp = padded_hw
+    (pt, pb), (pl, pr) = padding
+    hp, wp = input_hw[0] + pt + pb, input_hw[1] + pl + pr
     ph, pw = -(-hp // s), -(-wp // s)  # rows / columns per phase
     ho, wo = g_bhwc.shape[1:3]
     phases = []
@@ -213,10 +213,11 @@ def _strided_transpose(g_bhwc: jax.Array, kernel_hw: tuple[int, int], stride: in
             row.append(phase_conv(g, a, a2)[:, :ph, :pw])
         phases.append(jnp.stack(row, axis=3))  # (B, ph, pw, s, C)
     if s == 1:
-        return phases[0][:, :, :, 0]
-    b, c = phases[0].shape[0], phases[0].shape[-1]
-    inter = jnp.stack(phases, axis=2)  # (B, ph, s, pw, s, C)
-    return inter.reshape(b, ph * s, pw * s, c)[:, :hp, :wp]
+        padded = phases[0][:, :, :, 0]
+    else:
+        b, c = phases[0].shape[0], phases[0].shape[-1]
+        padded = jnp.stack(phases, axis=2).reshape(b, ph * s, pw * s, c)  # phases interleaved
+    return padded[:, pt:pt + input_hw[0], pl:pl + input_hw[1]]
 
 
 def _depthwise_weight_grad(xp_bhwc: jax.Array, g_bhwc: jax.Array, k: int, stride: int) -> jax.Array:
@@ -256,14 +257,12 @@ def _depthwise_weight_grad(xp_bhwc: jax.Array, g_bhwc: jax.Array, k: int, stride
 
 def _depthwise_bwd(stride, padding, res, g_bhwc):
     x, w = res
-    (pt, pb), (pl, pr) = padding
-    xp = jnp.pad(x, ((0, 0), (pt, pb), (pl, pr), (0, 0)))
+    xp = jnp.pad(x, ((0, 0), *padding, (0, 0)))
     gw = _depthwise_weight_grad(xp, g_bhwc, w.shape[0], stride).astype(w.dtype)
     s = stride
-    gxp = _strided_transpose(g_bhwc, w.shape[:2], s, xp.shape[1:3],
-                             lambda g, a, a2: _depthwise_forward(g, w[a::s, a2::s][::-1, ::-1], 1, ((0, 0), (0, 0))))
-    gx = gxp[:, pt:pt + x.shape[1], pl:pl + x.shape[2]].astype(x.dtype)
-    return gx, gw
+    gx = _strided_transpose(g_bhwc, w.shape[:2], s, padding, x.shape[1:3],
+                            lambda g, a, a2: _depthwise_forward(g, w[a::s, a2::s][::-1, ::-1], 1, ((0, 0), (0, 0))))
+    return gx.astype(x.dtype), gw
 
 
 depthwise_shifted.defvjp(_depthwise_fwd, _depthwise_bwd)

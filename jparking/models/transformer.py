@@ -15,8 +15,9 @@ all positions written so far (fixed capacity T_max) and the cross-attention keys
 memory (projected once), plus which cached keys are valid (written and not PAD) and the write
 index. Keys are stored (B, H, K, S) and values (B, H, S, K), the layouts the two attention
 matmuls read directly: with keys (B, S, H, K), XLA on CPU re-laid-out every cached key of every
-layer at every decoding step (a third of the decode time at batch 1). `TransformerDecoder.__call__(x, memory, ..., cache)` returns (y, new cache); pass
-`memory=None` with a cache whose cross keys are already filled.
+layer at every decoding step (a third of the decode time at batch 1).
+`TransformerDecoder.__call__(x, memory, ..., cache)` returns (y, new cache); pass `memory=None`
+with a cache whose cross keys are already filled.
 
 Parameter names (for a converter): torch `layers.N.self_attn.in_proj_weight` (3E, E) packs
 q, k, v in that order: split it in three and transpose each into flax
