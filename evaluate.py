@@ -86,4 +86,7 @@ def _main(args) -> int:
 
 
 if __name__ == "__main__":
+    from jparking.hostmem import keep_freed_memory
+
+    keep_freed_memory()  # before jax starts its threads: no per-step page faults
     sys.exit(main())

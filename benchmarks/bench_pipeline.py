@@ -84,4 +84,7 @@ def main(argv=None) -> dict:
 
 
 if __name__ == "__main__":
+    from jparking.hostmem import keep_freed_memory
+
+    keep_freed_memory()  # before jax starts its threads: no per-step page faults
     main()

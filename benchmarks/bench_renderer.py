@@ -143,4 +143,7 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
+    from jparking.hostmem import keep_freed_memory
+
+    keep_freed_memory()  # before jax starts its threads: no per-step page faults
     sys.exit(main())

@@ -29,6 +29,7 @@ REPO = HERE.parent
 def cases(quick: bool) -> dict[str, list[str]]:
     if quick:
         return {
+            "roofline": ["bench_roofline.py"],
             "pipeline": ["bench_pipeline.py", "--tasks", "2", "--frames", "40", "--batch", "8", "--batches", "30"],
             "renderer": ["bench_renderer.py", "--frames", "30", "--processes", "1"],
             "model_tiny": ["bench_model.py", "--config", "configs/tiny.yaml", "--repeats", "3"],
@@ -36,6 +37,7 @@ def cases(quick: bool) -> dict[str, list[str]]:
             "closed_loop": ["bench_closed_loop.py", "--episodes", "4", "--workers", "1", "--planners", "expert"],
         }
     return {
+        "roofline": ["bench_roofline.py"],
         "pipeline": ["bench_pipeline.py"],
         "renderer": ["bench_renderer.py", "--generate", "4"],
         "model_b4": ["bench_model.py", "--config", "configs/parkinge2e.yaml"],
@@ -84,6 +86,10 @@ def flatten(prefix: str, value, rows: list) -> None:
 # list), label (a function of the flattened figures and i), unit, the reference's figure or the
 # goal on a 2-core CPU (shared/reference, the issues); "B4 ..." ones apply to B4 cases only).
 HEADLINES = [
+    ("roofline", "matmul_4096x1024x1024_gflop_per_s", lambda f, i: "float32 matmul 4096×1024×1024 (the ceiling)",
+     "GFLOP/s", ""),
+    ("roofline", "matvec_24MB_gb_per_s", lambda f, i: "matrix-vector, 24 MB of weights (the decoder's)",
+     "GB/s", ""),
     ("pipeline", "pipeline_samples_per_s_0_workers", lambda f, i: "input pipeline, 0 worker processes",
      "samples/s", ""),
     ("pipeline", "pipeline_samples_per_s_2_workers", lambda f, i: "input pipeline, 2 worker processes",

@@ -12,6 +12,10 @@ sys.path.insert(0, str(Path(__file__).parent))
 os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", "/tmp/jparking-test-xla-cache")
 os.chdir(Path(__file__).parent.parent)  # configs/ paths are relative to the repository root
 
+from jparking.hostmem import keep_freed_memory  # noqa: E402
+
+keep_freed_memory()  # as the entry points do: jitted steps reuse their buffers
+
 from _datasets import write_small_dataset  # noqa: E402
 
 

@@ -1,0 +1,61 @@
+"""Keep the host allocator's freed memory in the process, so jitted CPU steps stop page-faulting.
+
+XLA:CPU allocates each execution's temporary buffer afresh (B4 training step at batch 1: one
+1.8 GB block) and frees it when the step ends. glibc serves a block that large with `mmap` and
+returns it with `munmap`, so every step the kernel maps and zeroes 1.8 GB again: ≈ 470,000 page
+faults and ≈ 0.35 s of a 3.3 s step on 2 cores (benchmarks/README.md). Allocations made by
+XLA's worker threads come from per-thread arenas, which hand any large block to `mmap` whatever
+`M_MMAP_MAX` says.
+
+`keep_freed_memory()` sets, through `mallopt(3)`: one arena (M_ARENA_MAX 1), no `mmap` for
+allocations (M_MMAP_MAX 0) and no trimming of the heap top (M_TRIM_THRESHOLD −1). The heap then
+grows to the peak once and is reused by every later step. The cost: the process keeps its peak
+footprint until it exits, which is what a training or evaluation process does anyway.
+
+It acts only on glibc (Linux) and only where it is called: the entry points (`train.py`,
+`evaluate.py`, `python -m jparking.quickstart`, the benchmarks, the test session) call it first
+thing, before any thread starts. Set `JPARKING_HOST_MALLOC=default` to leave the allocator alone.
+A library user can call it at the top of a script.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import ctypes.util
+import os
+import sys
+
+ENV_VAR = "JPARKING_HOST_MALLOC"
+# mallopt(3) parameter numbers (glibc malloc.h)
+M_TRIM_THRESHOLD = -1
+M_MMAP_MAX = -4
+M_ARENA_MAX = -8
+
+_applied = False
+
+
+def keep_freed_memory() -> bool:
+    """Tune glibc malloc for long-running jitted CPU work; True when the settings were applied.
+
+    Call it before jax starts its thread pools (first thing in a script). Idempotent; a no-op
+    off glibc or with JPARKING_HOST_MALLOC=default."""
+    global _applied
+    if _applied:
+        return True
+    setting = os.environ.get(ENV_VAR, "keep").strip().lower()
+    if setting not in ("keep", "default"):
+        raise ValueError(f"{ENV_VAR}={setting!r}: expected 'keep' (the default) or 'default'")
+    if setting == "default" or not sys.platform.startswith("linux"):
+        return False
+    try:
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
+        mallopt = libc.mallopt
+        libc.gnu_get_libc_version  # glibc only: musl's mallopt does nothing
+    except (OSError, AttributeError):
+        return False
+    mallopt.argtypes = (ctypes.c_int, ctypes.c_int)
+    mallopt.restype = ctypes.c_int
+    ok = all(mallopt(param, value) == 1
+             for param, value in ((M_ARENA_MAX, 1), (M_MMAP_MAX, 0), (M_TRIM_THRESHOLD, -1)))
+    _applied = ok
+    return ok
