@@ -3,7 +3,7 @@
 XLA:CPU allocates each execution's temporary buffer afresh (B4 training step at batch 1: one
 1.8 GB block) and frees it when the step ends. glibc serves a block that large with `mmap` and
 returns it with `munmap`, so every step the kernel maps and zeroes 1.8 GB again: ≈ 470,000 page
-faults and ≈ 0.35 s of a 3.3 s step on 2 cores (benchmarks/README.md). Allocations made by
+faults and ≈ 0.4 s of a 3.3 s step on 2 cores (benchmarks/README.md). Allocations made by
 XLA's worker threads come from per-thread arenas, which hand any large block to `mmap` whatever
 `M_MMAP_MAX` says.
 
@@ -13,7 +13,7 @@ grows to the peak once and is reused by every later step. The cost: the process 
 footprint until it exits, which is what a training or evaluation process does anyway.
 
 It acts only on glibc (Linux) and only where it is called: the entry points (`train.py`,
-`evaluate.py`, `python -m jparking.quickstart`, the benchmarks, the test session) call it first
+`evaluate.py`, `python -m jparking.quickstart`, our benchmarks, the test session) call it first
 thing, before any thread starts. Set `JPARKING_HOST_MALLOC=default` to leave the allocator alone.
 A library user can call it at the top of a script.
 """
