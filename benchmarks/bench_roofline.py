@@ -52,6 +52,11 @@ def main(argv=None) -> dict:
     t = median_s(jax.jit(jnp.matmul), w, v, repeats=args.repeats)
     res["matvec_24MB_ms"] = round(t * 1e3, 2)
     res["matvec_24MB_gb_per_s"] = round(w.nbytes / t / 1e9, 1)
+    # the same product with bfloat16 weights (half the bytes), accumulated in float32
+    wb = w.astype(jnp.bfloat16)
+    t = median_s(jax.jit(lambda w, v: jnp.dot(w, v.astype(jnp.bfloat16), preferred_element_type=jnp.float32)),
+                 wb, v, repeats=args.repeats)
+    res["matvec_24MB_as_bfloat16_ms"] = round(t * 1e3, 2)
 
     print(json.dumps(res, indent=1))
     if args.out:

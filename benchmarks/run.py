@@ -98,7 +98,7 @@ HEADLINES = [
      lambda f, i: f"renderer, 4 cameras, {f[f'runs[{i}].processes']:g} process(es)", "frames/s", "goal 50"),
     ("model", "splat.scatter_add_forward.median_ms", lambda f, i: "splat (scatter-add), forward", "ms", ""),
     ("model", "splat.scatter_add_forward_backward.median_ms",
-     lambda f, i: "splat (scatter-add), forward + backward", "ms", ""),
+     lambda f, i: "splat (scatter-add), gradient of a weighted sum (a gather; XLA drops the forward)", "ms", ""),
     ("model", "splat.sort_cumsum_forward.median_ms", lambda f, i: "sort + cumsum pooling, forward", "ms", ""),
     ("model", "decode_60.cached.median_ms", lambda f, i: "decode 60 tokens, KV cache, batch 1", "ms",
      "B4 goal 30"),
