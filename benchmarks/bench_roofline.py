@@ -11,23 +11,18 @@ from __future__ import annotations
 
 import argparse
 import json
-import statistics
 import sys
-import time
 from pathlib import Path
 
 import jax
 import jax.numpy as jnp
 
+from bench_model import timed  # this directory is on sys.path when run as a script
+
 
 def median_s(fn, *args, repeats: int) -> float:
-    jax.block_until_ready(fn(*args))  # compile and warm up
-    times = []
-    for _ in range(repeats):
-        t = time.perf_counter()
-        jax.block_until_ready(fn(*args))
-        times.append(time.perf_counter() - t)
-    return statistics.median(times)
+    """Median seconds of `fn(*args)` after a warm-up call (bench_model.timed)."""
+    return timed(fn, *args, repeats=repeats)["median_ms"] / 1e3
 
 
 def main(argv=None) -> dict:
