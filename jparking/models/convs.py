@@ -77,9 +77,9 @@ class Conv2d(nn.Module):
         x = x_bhwc.astype(self.dtype)
         w = kernel.astype(self.dtype)
         if k == 1 and self.padding == ((0, 0), (0, 0)):
-            y = jnp.einsum("bhwi,io->bhwo", x[:, ::s, ::s], w[0, 0])
-        elif s > 1 and self.dilation == 1 and jax.default_backend() == "cpu":
-            y = strided_conv2d(x, w, s, self.padding)
+            y = pointwise_conv(x[:, ::s, ::s], w[0, 0])
+        elif jax.default_backend() == "cpu" and (s == 1 or self.dilation == 1):
+            y = conv2d_tap_grad(x, w, s, self.padding, self.dilation)
         else:
             y = _conv2d(x, w, s, self.padding, self.dilation)
         if self.use_bias:
@@ -88,38 +88,75 @@ class Conv2d(nn.Module):
         return y
 
 
+@jax.custom_vjp
+def pointwise_conv(x_bhwi: jax.Array, w_io: jax.Array) -> jax.Array:
+    """A 1×1 convolution as a matmul over the channels, with a hand-written backward: the same
+    two matmuls autodiff would make, but with the kernel gradient written as Σ_n x[n, i]·g[n, o]
+    over the flattened B·H·W positions. From autodiff's form XLA on CPU wrote the output gradient
+    transposed, (o, B·H·W), inside the BatchNorm-backward fusion that produces it, which made
+    that fusion ≈ 8× slower per element; this form gives the same numbers and made an
+    EfficientNet block's gradient 25-35% faster (benchmarks/README.md)."""
+    return jnp.einsum("bhwi,io->bhwo", x_bhwi, w_io)
+
+
+def _pointwise_fwd(x_bhwi, w_io):
+    return pointwise_conv(x_bhwi, w_io), (x_bhwi, w_io)
+
+
+def _pointwise_bwd(res, g_bhwo):
+    x, w = res
+    gx = jnp.einsum("bhwo,io->bhwi", g_bhwo, w)
+    gw = jnp.einsum("ni,no->io", x.reshape(-1, w.shape[0]), g_bhwo.reshape(-1, w.shape[1]))
+    return gx, gw
+
+
+pointwise_conv.defvjp(_pointwise_fwd, _pointwise_bwd)
+
+
 def _conv2d(x_bhwc, w_hwio, stride: int, padding: Padding, dilation: int = 1):
     return jax.lax.conv_general_dilated(x_bhwc, w_hwio, window_strides=(stride, stride), padding=padding,
                                         rhs_dilation=(dilation, dilation),
                                         dimension_numbers=("NHWC", "HWIO", "NHWC"))
 
 
-@functools.partial(jax.custom_vjp, nondiff_argnums=(2, 3))
-def strided_conv2d(x_bhwc: jax.Array, w_hwio: jax.Array, stride: int, padding: Padding) -> jax.Array:
-    """A strided convolution (NHWC, HWIO) with a hand-written backward for XLA on CPU, whose own
-    is slow for strided convolutions and grows much faster than the batch (the BEV encoders'
-    7×7/2 conv on 256²×64: kernel gradient 0.30 s at batch 1 but 4.7 s at batch 4): the kernel
-    gradient is one matmul per tap, Σ_n x_tap[n, i]·g[n, o] over the B·H·W output positions,
-    and the input gradient is split by output phase (`_strided_transpose`). Used by `Conv2d`
-    on CPU; the forward is XLA's convolution."""
-    return _conv2d(x_bhwc, w_hwio, stride, padding)
+@functools.partial(jax.custom_vjp, nondiff_argnums=(2, 3, 4))
+def conv2d_tap_grad(x_bhwc: jax.Array, w_hwio: jax.Array, stride: int, padding: Padding,
+                    dilation: int = 1) -> jax.Array:
+    """A convolution (NHWC, HWIO) whose backward is hand-written for XLA on CPU (used by `Conv2d`
+    there for every kernel larger than 1×1). The forward is XLA's convolution.
+
+    - Kernel gradient: one matmul per tap, Σ_n x_tap[n, i]·g[n, o] over the B·H·W output
+      positions. XLA's own was 1.2-2.2× slower for stride-1 3×3 convolutions (ResNet layers, camera
+      head) and, for strided ones, grew much faster than the batch (the BEV encoders' 7×7/2 conv
+      on 256²×64: 0.30 s at batch 1 but 4.7 s at batch 4).
+    - Input gradient: XLA's own for stride 1 (a stride-1 convolution with the flipped kernel);
+      for strided convolutions split by output phase (`_strided_transpose`), since XLA dilates
+      the output gradient instead. Strided dilated convolutions are not supported (none is used).
+    """
+    return _conv2d(x_bhwc, w_hwio, stride, padding, dilation)
 
 
-def _strided_conv2d_fwd(x_bhwc, w_hwio, stride, padding):
-    return _conv2d(x_bhwc, w_hwio, stride, padding), (x_bhwc, w_hwio)
+def _conv2d_tap_grad_fwd(x_bhwc, w_hwio, stride, padding, dilation):
+    return _conv2d(x_bhwc, w_hwio, stride, padding, dilation), (x_bhwc, w_hwio)
 
 
-def _strided_conv2d_bwd(stride, padding, res, g_bhwo):
+def _conv2d_tap_grad_bwd(stride, padding, dilation, res, g_bhwo):
     x, w = res
-    s = stride
+    s, d = stride, dilation
     xp = jnp.pad(x, ((0, 0), *padding, (0, 0)))
     kh, kw, ci, co = w.shape
     b, ho, wo, _ = g_bhwo.shape
     g = g_bhwo.reshape(-1, co)
-    taps = [[jnp.einsum("ni,no->io", jax.lax.slice(xp, (0, i, j, 0), (b, i + (ho - 1) * s + 1, j + (wo - 1) * s + 1, ci),
-                                                    (1, s, s, 1)).reshape(-1, ci), g,
-                        preferred_element_type=jnp.float32) for j in range(kw)] for i in range(kh)]
-    gw = jnp.stack([jnp.stack(row) for row in taps]).astype(w.dtype)
+
+    def tap(i, j):
+        r, c = i * d, j * d
+        x_tap = jax.lax.slice(xp, (0, r, c, 0), (b, r + (ho - 1) * s + 1, c + (wo - 1) * s + 1, ci), (1, s, s, 1))
+        return jnp.einsum("ni,no->io", x_tap.reshape(-1, ci), g, preferred_element_type=jnp.float32)
+
+    gw = jnp.stack([jnp.stack([tap(i, j) for j in range(kw)]) for i in range(kh)]).astype(w.dtype)
+    if s == 1:
+        _, input_vjp = jax.vjp(lambda a: _conv2d(a, w, 1, padding, d), x)
+        return input_vjp(g_bhwo)[0], gw
     # phase (a, a2) correlates g with w[a::s, a2::s] flipped, in and out channels swapped
     gx = _strided_transpose(g_bhwo, (kh, kw), s, padding, x.shape[1:3],
                             lambda gp, a, a2: _conv2d(gp, w[a::s, a2::s][::-1, ::-1].swapaxes(2, 3), 1,
@@ -127,7 +164,7 @@ def _strided_conv2d_bwd(stride, padding, res, g_bhwo):
     return gx.astype(x.dtype), gw
 
 
-strided_conv2d.defvjp(_strided_conv2d_fwd, _strided_conv2d_bwd)
+conv2d_tap_grad.defvjp(_conv2d_tap_grad_fwd, _conv2d_tap_grad_bwd)
 
 
 class DepthwiseConv2d(nn.Module):

@@ -7,8 +7,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jparking.models.convs import (depthwise_shifted, resize_bilinear, strided_conv2d, tf_static_padding,
-                                   torch_padding)
+from jparking.models.convs import (conv2d_tap_grad, depthwise_shifted, pointwise_conv, resize_bilinear,
+                                   tf_static_padding, torch_padding)
 from jparking.models.efficientnet import block_specs
 from jparking.models.target import target_heatmap
 
@@ -68,25 +68,41 @@ def test_depthwise_shifted_gradient_equals_grouped_conv_gradient(shape, k, s, pa
         np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-4)
 
 
-@pytest.mark.parametrize("shape,k,s,pad", [((2, 13, 11, 3), 3, 2, ((1, 1), (1, 1))),
-                                           ((1, 20, 18, 4), 7, 2, ((3, 3), (3, 3))),  # the BEV encoders' conv1
-                                           ((2, 16, 16, 3), 3, 2, ((0, 1), (0, 1))),  # TF-same stem
-                                           ((1, 9, 12, 2), 5, 3, ((2, 2), (2, 2)))])
-def test_strided_conv_gradient_equals_xla_gradient(shape, k, s, pad):
-    """The strided convolution's hand-written backward (per-tap kernel gradient, phase-split
-    input gradient) against autodiff of XLA's convolution."""
+@pytest.mark.parametrize("shape,k,s,pad,d", [((2, 13, 11, 3), 3, 2, ((1, 1), (1, 1)), 1),
+                                             ((1, 20, 18, 4), 7, 2, ((3, 3), (3, 3)), 1),  # the BEV encoders' conv1
+                                             ((2, 16, 16, 3), 3, 2, ((0, 1), (0, 1)), 1),  # TF-same stem
+                                             ((1, 9, 12, 2), 5, 3, ((2, 2), (2, 2)), 1),
+                                             ((2, 10, 9, 3), 3, 1, ((1, 1), (1, 1)), 1),  # ResNet / head 3×3
+                                             ((1, 12, 11, 2), 3, 1, ((4, 4), (4, 4)), 4)])  # ASPP (dilated)
+def test_conv_tap_gradient_equals_xla_gradient(shape, k, s, pad, d):
+    """The convolution's hand-written backward (per-tap kernel gradient; phase-split input
+    gradient when strided) against autodiff of XLA's convolution."""
     rng = np.random.default_rng(2)
     x = jnp.asarray(rng.normal(size=shape), jnp.float32)
     w = jnp.asarray(rng.normal(size=(k, k, shape[-1], 5)), jnp.float32)
 
     def xla(a, b):
-        return jax.lax.conv_general_dilated(a, b, (s, s), pad, dimension_numbers=("NHWC", "HWIO", "NHWC"),
-                                            precision="highest")
+        return jax.lax.conv_general_dilated(a, b, (s, s), pad, rhs_dilation=(d, d),
+                                            dimension_numbers=("NHWC", "HWIO", "NHWC"), precision="highest")
 
     y, vjp_ref = jax.vjp(xla, x, w)
     cot = jnp.asarray(rng.normal(size=y.shape), jnp.float32)
-    _, vjp = jax.vjp(lambda a, b: strided_conv2d(a, b, s, pad), x, w)
-    np.testing.assert_allclose(strided_conv2d(x, w, s, pad), y, rtol=1e-5, atol=1e-4)
+    _, vjp = jax.vjp(lambda a, b: conv2d_tap_grad(a, b, s, pad, d), x, w)
+    np.testing.assert_allclose(conv2d_tap_grad(x, w, s, pad, d), y, rtol=1e-5, atol=1e-4)
+    for got, want in zip(jax.jit(vjp)(cot), vjp_ref(cot)):
+        np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-4)
+
+
+def test_pointwise_conv_gradient_equals_autodiff():
+    """The 1×1 convolution's hand-written backward against autodiff of the same einsum."""
+    rng = np.random.default_rng(3)
+    x = jnp.asarray(rng.normal(size=(2, 5, 7, 6)), jnp.float32)
+    w = jnp.asarray(rng.normal(size=(6, 4)), jnp.float32)
+    plain = lambda a, b: jnp.einsum("bhwi,io->bhwo", a, b, precision="highest")
+    y, vjp_ref = jax.vjp(plain, x, w)
+    cot = jnp.asarray(rng.normal(size=y.shape), jnp.float32)
+    _, vjp = jax.vjp(pointwise_conv, x, w)
+    np.testing.assert_allclose(pointwise_conv(x, w), y, rtol=1e-5, atol=1e-5)
     for got, want in zip(jax.jit(vjp)(cot), vjp_ref(cot)):
         np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-4)
 
