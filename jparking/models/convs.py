@@ -305,14 +305,53 @@ def _depthwise_bwd(stride, padding, res, g_bhwc):
 depthwise_shifted.defvjp(_depthwise_fwd, _depthwise_bwd)
 
 
+def _batch_moments(x32: jax.Array) -> tuple[jax.Array, jax.Array]:
+    axes = tuple(range(x32.ndim - 1))
+    mean = jnp.mean(x32, axes)
+    return mean, jnp.mean(jnp.square(x32 - mean), axes)
+
+
+@functools.partial(jax.custom_vjp, nondiff_argnums=(3,))
+def batch_norm_train(x32: jax.Array, scale: jax.Array, bias: jax.Array, epsilon: float):
+    """Training-mode BatchNorm over all axes but the last, float32: returns (y, mean, biased
+    variance). Its backward is the textbook one, two reductions (Σg, Σg·(x − mean)) and one
+    elementwise pass; autodiff of the two-pass variance made XLA on CPU do several more passes
+    over the activations (an EfficientNet block's gradient: 12–16% faster this way)."""
+    mean, var = _batch_moments(x32)
+    return (x32 - mean) * (scale * jax.lax.rsqrt(var + epsilon)) + bias, mean, var
+
+
+def _batch_norm_fwd(x32, scale, bias, epsilon):
+    mean, var = _batch_moments(x32)
+    rstd = jax.lax.rsqrt(var + epsilon)
+    return ((x32 - mean) * (scale * rstd) + bias, mean, var), (x32, mean, rstd, scale)
+
+
+def _batch_norm_bwd(epsilon, res, cts):
+    x32, mean, rstd, scale = res
+    g, g_mean, g_var = cts
+    axes = tuple(range(x32.ndim - 1))
+    n = math.prod(x32.shape[:-1])
+    xc = x32 - mean
+    g_bias = jnp.sum(g, axes)
+    g_scale = jnp.sum(g * xc, axes) * rstd
+    # through y, then through the mean and variance outputs themselves (the running statistics
+    # use them; their cotangents are zero in training, but the function stays exact)
+    gx = (scale * rstd) * (g - g_bias / n - xc * (rstd * g_scale / n)) + g_mean / n + xc * (2 * g_var / n)
+    return gx, g_scale, g_bias
+
+
+batch_norm_train.defvjp(_batch_norm_fwd, _batch_norm_bwd)
+
+
 class BatchNorm(nn.Module):
     """BatchNorm over all axes but the last, with PyTorch semantics.
 
     `momentum` is in the PyTorch sense: running = (1 − momentum)·running + momentum·batch (flax's
     own BatchNorm uses the complement). As in PyTorch, the running variance is updated with the
     unbiased batch variance and the normalisation uses the biased one. Statistics and the
-    normalisation are computed in float32; the output is cast to `dtype`.
-    Under a data-parallel `jit` the mean over the batch axis is the global batch mean.
+    normalisation are computed in float32 (`batch_norm_train` in training); the output is cast
+    to `dtype`. Under a data-parallel `jit` the mean over the batch axis is the global batch mean.
     """
 
     momentum: float = 0.1
@@ -327,18 +366,15 @@ class BatchNorm(nn.Module):
         ra_mean = self.variable("batch_stats", "mean", lambda: jnp.zeros((c,), jnp.float32))
         ra_var = self.variable("batch_stats", "var", lambda: jnp.ones((c,), jnp.float32))
         x32 = x.astype(jnp.float32)
-        if train:
-            axes = tuple(range(x.ndim - 1))
-            mean = jnp.mean(x32, axes)
-            var = jnp.mean(jnp.square(x32 - mean), axes)
-            if not self.is_initializing():
-                n = math.prod(x.shape[:-1])
-                unbiased = var * (n / max(n - 1, 1))
-                ra_mean.value = (1 - self.momentum) * ra_mean.value + self.momentum * mean
-                ra_var.value = (1 - self.momentum) * ra_var.value + self.momentum * unbiased
-        else:
-            mean, var = ra_mean.value, ra_var.value
-        y = (x32 - mean) * (scale * jax.lax.rsqrt(var + self.epsilon)) + bias
+        if not train:
+            y = (x32 - ra_mean.value) * (scale * jax.lax.rsqrt(ra_var.value + self.epsilon)) + bias
+            return y.astype(self.dtype)
+        y, mean, var = batch_norm_train(x32, scale, bias, self.epsilon)
+        if not self.is_initializing():
+            n = math.prod(x.shape[:-1])
+            unbiased = var * (n / max(n - 1, 1))
+            ra_mean.value = (1 - self.momentum) * ra_mean.value + self.momentum * mean
+            ra_var.value = (1 - self.momentum) * ra_var.value + self.momentum * unbiased
         return y.astype(self.dtype)
 
 

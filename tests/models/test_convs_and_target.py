@@ -7,8 +7,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jparking.models.convs import (conv2d_tap_grad, depthwise_shifted, pointwise_conv, resize_bilinear,
-                                   tf_static_padding, torch_padding)
+from jparking.models.convs import (batch_norm_train, conv2d_tap_grad, depthwise_shifted, pointwise_conv,
+                                   resize_bilinear, tf_static_padding, torch_padding)
 from jparking.models.efficientnet import block_specs
 from jparking.models.target import target_heatmap
 
@@ -105,6 +105,28 @@ def test_pointwise_conv_gradient_equals_autodiff():
     np.testing.assert_allclose(pointwise_conv(x, w), y, rtol=1e-5, atol=1e-5)
     for got, want in zip(jax.jit(vjp)(cot), vjp_ref(cot)):
         np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-4)
+
+
+def test_batch_norm_train_gradient_equals_autodiff():
+    """Training BatchNorm's hand-written backward against autodiff of the same two-pass formula,
+    with cotangents on y and on the mean and variance outputs."""
+    rng = np.random.default_rng(4)
+    x = jnp.asarray(rng.normal(1.5, 2.0, size=(2, 6, 5, 7)), jnp.float32)
+    scale = jnp.asarray(rng.normal(1.0, 0.3, size=(7,)), jnp.float32)
+    bias = jnp.asarray(rng.normal(size=(7,)), jnp.float32)
+
+    def plain(a, sc, b):
+        mean = jnp.mean(a, (0, 1, 2))
+        var = jnp.mean(jnp.square(a - mean), (0, 1, 2))
+        return (a - mean) * (sc * jax.lax.rsqrt(var + 1e-3)) + b, mean, var
+
+    want, vjp_ref = jax.vjp(plain, x, scale, bias)
+    got, vjp = jax.vjp(lambda a, sc, b: batch_norm_train(a, sc, b, 1e-3), x, scale, bias)
+    for g, w in zip(got, want):
+        np.testing.assert_allclose(g, w, rtol=1e-5, atol=1e-5)
+    cts = tuple(jnp.asarray(rng.normal(size=w.shape), jnp.float32) for w in want)
+    for g, w in zip(jax.jit(vjp)(cts), vjp_ref(cts)):
+        np.testing.assert_allclose(g, w, rtol=1e-4, atol=1e-4)
 
 
 def test_resize_matches_pytorch_bilinear_align_corners_false():
