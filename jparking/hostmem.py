@@ -12,7 +12,8 @@ allocations (M_MMAP_MAX 0) and no trimming of the heap top (M_TRIM_THRESHOLD −
 grows to the peak once and is reused by every later step. The cost: the process keeps its peak
 footprint until it exits, which is what a training or evaluation process does anyway. Measured
 (benchmarks/README.md): 13–16% off CPU training steps at B4 batch 1 and at quickstart/tiny
-batch 16, but B4 steps at batch 4 were 2–14% slower with it (cause not found): set
+batch 16, but B4 steps at batch 4 were 2–14% slower with it (cause not found; measured before
+the convolution backward passes of benchmarks/README.md item (5)): set
 JPARKING_HOST_MALLOC=default for large CPU batches.
 
 It acts only on glibc (Linux) and only where it is called: the entry points (`train.py`,

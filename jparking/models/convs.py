@@ -311,6 +311,10 @@ def _batch_moments(x32: jax.Array) -> tuple[jax.Array, jax.Array]:
     return mean, jnp.mean(jnp.square(x32 - mean), axes)
 
 
+def _normalize(x32, mean, var, scale, bias, epsilon: float) -> jax.Array:
+    return (x32 - mean) * (scale * jax.lax.rsqrt(var + epsilon)) + bias
+
+
 @functools.partial(jax.custom_vjp, nondiff_argnums=(3,))
 def batch_norm_train(x32: jax.Array, scale: jax.Array, bias: jax.Array, epsilon: float):
     """Training-mode BatchNorm over all axes but the last, float32: returns (y, mean, biased
@@ -318,13 +322,12 @@ def batch_norm_train(x32: jax.Array, scale: jax.Array, bias: jax.Array, epsilon:
     elementwise pass; autodiff of the two-pass variance made XLA on CPU do several more passes
     over the activations (an EfficientNet block's gradient: 12–16% faster this way)."""
     mean, var = _batch_moments(x32)
-    return (x32 - mean) * (scale * jax.lax.rsqrt(var + epsilon)) + bias, mean, var
+    return _normalize(x32, mean, var, scale, bias, epsilon), mean, var
 
 
 def _batch_norm_fwd(x32, scale, bias, epsilon):
-    mean, var = _batch_moments(x32)
-    rstd = jax.lax.rsqrt(var + epsilon)
-    return ((x32 - mean) * (scale * rstd) + bias, mean, var), (x32, mean, rstd, scale)
+    y, mean, var = batch_norm_train(x32, scale, bias, epsilon)
+    return (y, mean, var), (x32, mean, jax.lax.rsqrt(var + epsilon), scale)
 
 
 def _batch_norm_bwd(epsilon, res, cts):
@@ -367,8 +370,7 @@ class BatchNorm(nn.Module):
         ra_var = self.variable("batch_stats", "var", lambda: jnp.ones((c,), jnp.float32))
         x32 = x.astype(jnp.float32)
         if not train:
-            y = (x32 - ra_mean.value) * (scale * jax.lax.rsqrt(ra_var.value + self.epsilon)) + bias
-            return y.astype(self.dtype)
+            return _normalize(x32, ra_mean.value, ra_var.value, scale, bias, self.epsilon).astype(self.dtype)
         y, mean, var = batch_norm_train(x32, scale, bias, self.epsilon)
         if not self.is_initializing():
             n = math.prod(x.shape[:-1])
