@@ -1,11 +1,17 @@
 """Training throughput: samples/s of the jitted train step (forward, backward, Adam update).
 
     python benchmarks/bench_train.py [--config configs/tiny.yaml] [--batch 16] [--steps 5] [--out r.json]
+    python benchmarks/bench_train.py --config C --batch 1 --steps 6 --against model.dtype=bfloat16
 
 Random weights and a synthetic batch with the reference rig's cameras (so the splat spreads
 points as real data does), the batch resident on the device: this is the step the training loop
 runs, without the input pipeline (benchmarks/bench_pipeline.py measures that). Reports the
 compile time and the median step time over --steps runs after one warm-up step.
+
+`--against KEY=VALUE` (repeatable) compares two variants fairly on a machine whose speed drifts
+(here: ±10% between runs minutes apart): the base config (with --set) and the same plus the
+--against overrides are compiled in one process and their steps alternate, A B B A ..., so both
+see the same machine; it reports both medians and B's speed-up over A.
 """
 
 from __future__ import annotations
@@ -45,7 +51,8 @@ def synthetic_batch(cfg, batch: int, rng: np.random.Generator) -> dict:
     }
 
 
-def measure(config: str, batch: int, steps: int, sets=()) -> dict:
+def build(config: str, batch: int, sets=()):
+    """(jitted train step compiled for `batch`, a fresh state, a synthetic batch, compile seconds)."""
     from jparking.config import load_config
     from jparking.models import ParkingModel, init_variables
     from jparking.train.optim import make_optimizer
@@ -60,19 +67,59 @@ def measure(config: str, batch: int, steps: int, sets=()) -> dict:
     b = jax.device_put(synthetic_batch(cfg, batch, np.random.default_rng(0)))
     t0 = time.perf_counter()
     step = jax.jit(make_train_step(cfg, model, tx), donate_argnums=0).lower(state, b).compile()
-    compile_s = time.perf_counter() - t0
-    state, m = step(state, b)
-    jax.block_until_ready(m)
-    times = []
-    for _ in range(steps):
-        t = time.perf_counter()
-        state, m = step(state, b)
-        jax.block_until_ready(m)
-        times.append(time.perf_counter() - t)
+    return step, state, b, time.perf_counter() - t0
+
+
+def alternate(runs, rounds: int) -> list[list[float]]:
+    """Seconds of each of `runs` (zero-argument callables that block until done) over `rounds`
+    rounds, after one warm-up call each; the order reverses every round (A B, B A, ...), so
+    drift in the machine's speed falls on every run alike."""
+    for run in runs:
+        run()
+    times = [[] for _ in runs]
+    for r in range(rounds):
+        order = range(len(runs)) if r % 2 == 0 else reversed(range(len(runs)))
+        for i in order:
+            t = time.perf_counter()
+            runs[i]()
+            times[i].append(time.perf_counter() - t)
+    return times
+
+
+class _Stepper:
+    """Runs the donated train step in place, keeping the new state and the last metrics."""
+
+    def __init__(self, step, state, batch):
+        self.step, self.state, self.batch, self.metrics = step, state, batch, None
+
+    def __call__(self):
+        self.state, self.metrics = self.step(self.state, self.batch)
+        jax.block_until_ready(self.metrics)
+
+
+def _summary(config, batch, compile_s, times, metrics) -> dict:
     med = statistics.median(times)
     return {"config": config, "batch": batch, "compile_s": round(compile_s, 1), "step_s": round(med, 4),
             "samples_per_s": round(batch / med, 2), "backend": jax.default_backend(),
-            "device": str(jax.devices()[0].device_kind), "loss": float(m["loss"])}
+            "device": str(jax.devices()[0].device_kind), "loss": float(metrics["loss"])}
+
+
+def measure(config: str, batch: int, steps: int, sets=()) -> dict:
+    step, state, b, compile_s = build(config, batch, sets)
+    run = _Stepper(step, state, b)
+    (times,) = alternate([run], steps)
+    return _summary(config, batch, compile_s, times, run.metrics)
+
+
+def compare(config: str, batch: int, steps: int, sets=(), against=()) -> dict:
+    """Variant A (config + sets) against B (config + sets + against), alternating steps."""
+    built = [build(config, batch, sets), build(config, batch, [*sets, *against])]
+    runs = [_Stepper(step, state, b) for step, state, b, _ in built]
+    times = alternate(runs, steps)
+    a, b = (_summary(config, batch, c[3], t, r.metrics) for c, t, r in zip(built, times, runs))
+    a["sets"], b["sets"] = list(sets), [*sets, *against]
+    return {"a": a, "b": b, "speedup_b_over_a": round(a["step_s"] / b["step_s"], 3),
+            "step_s_a": [round(t, 4) for t in times[0]], "step_s_b": [round(t, 4) for t in times[1]]}
 
 
 def main(argv=None) -> dict:
@@ -80,10 +127,17 @@ def main(argv=None) -> dict:
     ap.add_argument("--config", default="configs/tiny.yaml")
     ap.add_argument("--batch", type=int, default=16)
     ap.add_argument("--steps", type=int, default=5)
-    ap.add_argument("--set", action="append", default=[])
+    ap.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE")
+    ap.add_argument("--against", action="append", default=[], metavar="SECTION.KEY=VALUE",
+                    help="time a second variant with these overrides too, steps alternating")
     ap.add_argument("--out", default=None)
     args = ap.parse_args(argv)
-    res = measure(args.config, args.batch, args.steps, args.set)
+    if args.steps < 1:
+        ap.error(f"--steps {args.steps}: expected at least 1")
+    if args.against:
+        res = compare(args.config, args.batch, args.steps, args.set, args.against)
+    else:
+        res = measure(args.config, args.batch, args.steps, args.set)
     print(json.dumps(res, indent=1))
     if args.out:
         Path(args.out).write_text(json.dumps(res, indent=1))
