@@ -60,7 +60,9 @@ def resolve_depthwise_impl(impl: str) -> str:
 
 
 class Conv2d(nn.Module):
-    """A 2-D convolution with explicit padding; 1×1 convolutions run as a matmul (faster on CPU)."""
+    """A 2-D convolution with explicit padding. 1×1 convolutions run as a matmul (faster on CPU),
+    and so do dilated ones whose off-centre taps read only padding (`_only_centre_tap_sees_input`:
+    the ASPP's rate-24 and rate-36 branches on B4's 16×16 map)."""
 
     features: int
     kernel_size: int = 1
@@ -78,6 +80,9 @@ class Conv2d(nn.Module):
         w = kernel.astype(self.dtype)
         if k == 1 and self.padding == ((0, 0), (0, 0)):
             y = pointwise_conv(x[:, ::s, ::s], w[0, 0])
+        elif _only_centre_tap_sees_input(k, s, self.padding, self.dilation, x.shape[1:3]):
+            # e.g. the ASPP's rate-24/36 branches on a 16×16 map: every other tap reads padding
+            y = pointwise_conv(x, w[k // 2, k // 2])
         elif jax.default_backend() == "cpu" and (s == 1 or self.dilation == 1):
             y = conv2d_tap_grad(x, w, s, self.padding, self.dilation)
         else:
@@ -86,6 +91,16 @@ class Conv2d(nn.Module):
             bias = self.param("bias", nn.initializers.zeros, (self.features,), jnp.float32)
             y = y + bias.astype(self.dtype)
         return y
+
+
+def _only_centre_tap_sees_input(k: int, stride: int, padding: Padding, dilation: int,
+                                input_hw: tuple[int, int]) -> bool:
+    """True when a stride-1 "same" convolution (odd k, PyTorch padding) is dilated so far that
+    every tap but the centre one reads only zero padding: the nearest off-centre tap is
+    `dilation` away, at least the map's size. The convolution is then exactly a 1×1 one with
+    the centre tap, and the other taps' gradients are exactly zero."""
+    return (k > 1 and k % 2 == 1 and stride == 1 and padding == torch_padding(k, dilation)
+            and dilation >= max(input_hw))
 
 
 @jax.custom_vjp

@@ -7,8 +7,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jparking.models.convs import (batch_norm_train, conv2d_tap_grad, depthwise_shifted, pointwise_conv,
-                                   resize_bilinear, tf_static_padding, torch_padding)
+from jparking.models.convs import (Conv2d, batch_norm_train, conv2d_tap_grad, depthwise_shifted,
+                                   pointwise_conv, resize_bilinear, tf_static_padding, torch_padding)
 from jparking.models.efficientnet import block_specs
 from jparking.models.target import target_heatmap
 
@@ -91,6 +91,36 @@ def test_conv_tap_gradient_equals_xla_gradient(shape, k, s, pad, d):
     np.testing.assert_allclose(conv2d_tap_grad(x, w, s, pad, d), y, rtol=1e-5, atol=1e-4)
     for got, want in zip(jax.jit(vjp)(cot), vjp_ref(cot)):
         np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-4)
+
+
+@pytest.mark.parametrize("hw,rate", [((16, 16), 24), ((16, 12), 16), ((16, 16), 12), ((5, 7), 6)])
+def test_dilated_conv_equals_xla_when_only_the_centre_tap_sees_input(hw, rate):
+    """Conv2d takes a dilated 3×3 conv whose off-centre taps read only padding (rate ≥ the map's
+    size: the ASPP's rates 24 and 36 on a 16×16 map) as a 1×1 conv with the centre tap. Values
+    and gradients, the off-centre taps' exact zeros included, against XLA's dilated
+    convolution; rate 12 on 16×16 (partly inside) takes the general path, also checked."""
+    rng = np.random.default_rng(5)
+    x = jnp.asarray(rng.normal(size=(2, *hw, 3)), jnp.float32)
+    conv = Conv2d(4, 3, padding=torch_padding(3, rate), dilation=rate)
+    params = conv.init(jax.random.PRNGKey(0), x)
+
+    def xla(a, w):
+        return jax.lax.conv_general_dilated(a, w, (1, 1), torch_padding(3, rate), rhs_dilation=(rate, rate),
+                                            dimension_numbers=("NHWC", "HWIO", "NHWC"), precision="highest")
+
+    w = params["params"]["kernel"]
+    y, vjp_ref = jax.vjp(xla, x, w)
+    cot = jnp.asarray(rng.normal(size=y.shape), jnp.float32)
+    got_y, vjp = jax.vjp(lambda a, p: conv.apply({"params": {"kernel": p}}, a), x, w)
+    np.testing.assert_allclose(got_y, y, rtol=1e-5, atol=1e-5)
+    gx, gw = vjp(cot)
+    gx_ref, gw_ref = vjp_ref(cot)
+    np.testing.assert_allclose(gx, gx_ref, rtol=1e-5, atol=1e-4)
+    np.testing.assert_allclose(gw, gw_ref, rtol=1e-5, atol=1e-4)
+    if rate >= max(hw):
+        off_centre = np.ones((3, 3), bool)
+        off_centre[1, 1] = False
+        assert np.all(np.asarray(gw)[off_centre] == 0)
 
 
 def test_pointwise_conv_gradient_equals_autodiff():
