@@ -113,12 +113,16 @@ def measure(config: str, batch: int, steps: int, sets=()) -> dict:
 
 def compare(config: str, batch: int, steps: int, sets=(), against=()) -> dict:
     """Variant A (config + sets) against B (config + sets + against), alternating steps."""
-    built = [build(config, batch, sets), build(config, batch, [*sets, *against])]
-    runs = [_Stepper(step, state, b) for step, state, b, _ in built]
+    variants = [list(sets), [*sets, *against]]
+    runs, compile_s = [], []
+    for overrides in variants:
+        step, state, batch_arrays, seconds = build(config, batch, overrides)
+        runs.append(_Stepper(step, state, batch_arrays))
+        compile_s.append(seconds)
     times = alternate(runs, steps)
-    a, b = (_summary(config, batch, c[3], t, r.metrics) for c, t, r in zip(built, times, runs))
-    a["sets"], b["sets"] = list(sets), [*sets, *against]
-    return {"a": a, "b": b, "speedup_b_over_a": round(a["step_s"] / b["step_s"], 3),
+    res_a, res_b = ({**_summary(config, batch, c, t, r.metrics), "sets": v}
+                    for c, t, r, v in zip(compile_s, times, runs, variants))
+    return {"a": res_a, "b": res_b, "speedup_b_over_a": round(res_a["step_s"] / res_b["step_s"], 3),
             "step_s_a": [round(t, 4) for t in times[0]], "step_s_b": [round(t, 4) for t in times[1]]}
 
 

@@ -170,8 +170,8 @@ def _conv2d_tap_grad_bwd(stride, padding, dilation, res, g_bhwo):
 
     gw = jnp.stack([jnp.stack([tap(i, j) for j in range(kw)]) for i in range(kh)]).astype(w.dtype)
     if s == 1:
-        _, input_vjp = jax.vjp(lambda a: _conv2d(a, w, 1, padding, d), x)
-        return input_vjp(g_bhwo)[0], gw
+        transpose = jax.linear_transpose(lambda a: _conv2d(a, w, 1, padding, d), x)
+        return transpose(g_bhwo)[0], gw
     # phase (a, a2) correlates g with w[a::s, a2::s] flipped, in and out channels swapped
     gx = _strided_transpose(g_bhwo, (kh, kw), s, padding, x.shape[1:3],
                             lambda gp, a, a2: _conv2d(gp, w[a::s, a2::s][::-1, ::-1].swapaxes(2, 3), 1,
