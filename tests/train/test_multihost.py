@@ -45,15 +45,19 @@ def _env():
 
 def _run_two(workdir, data, max_steps):
     port = _free_port()
-    procs = [subprocess.Popen(_cmd(workdir, data, max_steps, ["--coordinator", f"127.0.0.1:{port}",
-                                                               "--num-processes", "2", "--process-id", str(k)]),
-                              stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=_env(), cwd=REPO)
-             for k in range(2)]
-    outs = []
+    # Output goes to files, not pipes: waiting on one process while the other fills its pipe
+    # would stall that one inside a collective, and with it both.
+    logs = [workdir.parent / f"{workdir.name}-to-step{max_steps}-process{k}.log" for k in range(2)]
+    procs = []
     try:
+        for k, log in enumerate(logs):
+            with log.open("w") as f:
+                procs.append(subprocess.Popen(
+                    _cmd(workdir, data, max_steps, ["--coordinator", f"127.0.0.1:{port}", "--num-processes", "2",
+                                                    "--process-id", str(k)]),
+                    stdout=f, stderr=subprocess.STDOUT, env=_env(), cwd=REPO))
         for p in procs:
-            out, _ = p.communicate(timeout=TIMEOUT)
-            outs.append(out)
+            p.wait(timeout=TIMEOUT)
     except subprocess.TimeoutExpired:
         pytest.fail("a training process hung past the time-out")
     finally:
@@ -61,6 +65,7 @@ def _run_two(workdir, data, max_steps):
             if p.poll() is None:
                 p.kill()  # SIGKILL by pid
                 p.wait(timeout=30)
+    outs = [log.read_text(errors="replace") for log in logs]
     for p, out in zip(procs, outs):
         assert p.returncode == 0, out[-3000:]
     return outs
