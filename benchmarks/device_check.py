@@ -10,7 +10,7 @@ Stages, in order (a stage gets what is left of the budget, at most its own share
   float32 against `model.dtype=bfloat16`, steps alternating in one process;
 - `plan`: `bench_model.py --only plan,decode` on the same config (plan latency at batch 1);
 - `tests`: `pytest -x -m "not slow"` over tests/models and tests/train, the part that runs on the
-  default backend.
+  default backend, with JAX's GPU memory preallocation off (the tests start training processes).
 `DIR/device_check.json` is rewritten after every stage, so a run stopped at its limit keeps what
 finished; each stage's output is in `DIR/<stage>.log`. This process never imports jax: on a GPU
 the stage that runs owns the device's memory.
@@ -57,8 +57,10 @@ def run_stage(name: str, argv: list[str], timeout: float, out: Path) -> dict:
     log = out / f"{name}.log"
     t0 = time.monotonic()
     with log.open("w") as f:
-        proc = subprocess.Popen(argv, cwd=REPO, stdout=f, stderr=subprocess.STDOUT, text=True,
-                                env=dict(os.environ, PYTHONUNBUFFERED="1"))
+        env = dict(os.environ, PYTHONUNBUFFERED="1")
+        if name == "tests":  # the test process and the training runs it starts share the GPU
+            env["XLA_PYTHON_CLIENT_PREALLOCATE"] = "false"
+        proc = subprocess.Popen(argv, cwd=REPO, stdout=f, stderr=subprocess.STDOUT, text=True, env=env)
         try:
             rc, timed_out = proc.wait(timeout=timeout), False
         except subprocess.TimeoutExpired:
