@@ -79,6 +79,10 @@ def _run_one(workdir, data, max_steps):
 
 # SGD, not Adam: Adam normalises near-zero gradients (e.g. of biases before a BatchNorm), so the
 # float rounding of a different reduction order becomes steps of the learning rate's size.
+# rtol 1e-4: with jax 0.12.1 a BatchNorm running variance of 8.16 came out 1.7e-5 apart (relative)
+# after five steps, rounding of the two-process reduction; per-process instead of global batch
+# statistics would be off by far more (the two halves of a batch have different moments).
+TOL = dict(atol=1e-5, rtol=1e-4)
 
 
 def _params(workdir):
@@ -90,10 +94,10 @@ def test_two_processes_match_one(tmp_path, small_dataset):
     _run_two(tmp_path / "two", small_dataset, 3)
     _run_one(tmp_path / "one", small_dataset, 3)
     for a, b in zip(_params(tmp_path / "two"), _params(tmp_path / "one")):
-        np.testing.assert_allclose(np.asarray(a), np.asarray(b), atol=1e-5, rtol=1e-5)
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), **TOL)
     # Both continue from the checkpoint; so does the single process: still equal.
     outs = _run_two(tmp_path / "two", small_dataset, 5)
     assert any("resumed from" in o for o in outs)
     _run_one(tmp_path / "one", small_dataset, 5)
     for a, b in zip(_params(tmp_path / "two"), _params(tmp_path / "one")):
-        np.testing.assert_allclose(np.asarray(a), np.asarray(b), atol=1e-5, rtol=1e-5)
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), **TOL)
