@@ -31,9 +31,10 @@ from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
 STAGES = ("env", "train", "plan", "tests")
-ENV_PROBE = ("import json, jax, flax, optax; d = jax.devices(); print(json.dumps({'jax': jax.__version__, "
-             "'flax': flax.__version__, 'optax': optax.__version__, 'backend': jax.default_backend(), "
-             "'devices': [str(x) for x in d], 'device_kind': d[0].device_kind}))")
+# writes its JSON to argv[1], as the benchmarks write theirs to --out
+ENV_PROBE = ("import json, sys, jax, flax, optax; d = jax.devices(); open(sys.argv[1], 'w').write(json.dumps("
+             "{'jax': jax.__version__, 'flax': flax.__version__, 'optax': optax.__version__, "
+             "'backend': jax.default_backend(), 'devices': [str(x) for x in d], 'device_kind': d[0].device_kind}))")
 
 
 def stages(quick: bool, out: Path) -> list[tuple[str, list[str], float]]:
@@ -43,7 +44,7 @@ def stages(quick: bool, out: Path) -> list[tuple[str, list[str], float]]:
     tests = ["tests/test_config.py"] if quick else ["tests/models", "tests/train"]
     py = sys.executable
     return [
-        ("env", [py, "-c", ENV_PROBE], 0.1),
+        ("env", [py, "-c", ENV_PROBE, str(out / "env.json")], 0.1),
         # bfloat16 on CPU (quick) is emulated and compiles for minutes: float32 alone there
         ("train", [py, "benchmarks/bench_train.py", "--config", config, "--batch", batch, "--steps", steps,
                    *([] if quick else ["--against", "model.dtype=bfloat16"]), "--out", str(out / "train.json")], 0.5),
@@ -60,7 +61,7 @@ def run_stage(name: str, argv: list[str], timeout: float, out: Path) -> dict:
         env = dict(os.environ, PYTHONUNBUFFERED="1")
         if name == "tests":  # the test process and the training runs it starts share the GPU
             env["XLA_PYTHON_CLIENT_PREALLOCATE"] = "false"
-        proc = subprocess.Popen(argv, cwd=REPO, stdout=f, stderr=subprocess.STDOUT, text=True, env=env)
+        proc = subprocess.Popen(argv, cwd=REPO, stdout=f, stderr=subprocess.STDOUT, env=env)
         try:
             rc, timed_out = proc.wait(timeout=timeout), False
         except subprocess.TimeoutExpired:
@@ -72,8 +73,6 @@ def run_stage(name: str, argv: list[str], timeout: float, out: Path) -> dict:
     result = out / f"{name}.json"
     if result.exists():
         rec["result"] = json.loads(result.read_text())
-    elif name == "env" and rc == 0:
-        rec["result"] = json.loads(text.strip().splitlines()[-1])
     return rec
 
 
@@ -101,12 +100,12 @@ def main(argv=None) -> dict:
         left = deadline - time.monotonic()
         if left < 1:
             report["stages"][name] = {"skipped": "budget spent"}
-            continue
-        rec = run_stage(name, stage_argv, min(left, share * args.budget_s), out)
-        report["stages"][name] = rec
+        else:
+            rec = run_stage(name, stage_argv, min(left, share * args.budget_s), out)
+            report["stages"][name] = rec
+            print(f"{name}: rc {rec['rc']}{' (timed out)' if rec['timed_out'] else ''}, {rec['seconds']} s",
+                  flush=True)
         (out / "device_check.json").write_text(json.dumps(report, indent=1))
-        print(f"{name}: rc {rec['rc']}{' (timed out)' if rec['timed_out'] else ''}, {rec['seconds']} s", flush=True)
-    (out / "device_check.json").write_text(json.dumps(report, indent=1))
     return report
 
 

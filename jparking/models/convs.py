@@ -81,7 +81,6 @@ class Conv2d(nn.Module):
         if k == 1 and self.padding == ((0, 0), (0, 0)):
             y = pointwise_conv(x[:, ::s, ::s], w[0, 0])
         elif _only_centre_tap_sees_input(k, s, self.padding, self.dilation, x.shape[1:3]):
-            # e.g. the ASPP's rate-24/36 branches on a 16×16 map: every other tap reads padding
             y = pointwise_conv(x, w[k // 2, k // 2])
         elif jax.default_backend() == "cpu" and (s == 1 or self.dilation == 1):
             y = conv2d_tap_grad(x, w, s, self.padding, self.dilation)
