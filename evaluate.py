@@ -6,6 +6,8 @@
     python evaluate.py --workdir runs/NAME --set eval.clip_plan_at_target=false --out DIR
     python evaluate.py --workdir runs/NAME --blind-check sky --out DIR   # + the same episodes blind
     python evaluate.py --workdir runs/NAME --ablate blank --out DIR      # the blind figures alone
+    python evaluate.py --workdir runs/NAME --camera-config RIG.json --out DIR   # another car's cameras
+    python evaluate.py --workdir runs/NAME --camera-config MOVED.json --calibration NOMINAL.json --out DIR
 
 Writes report.json, report.md, bev_<outcome>.png and episodes.gif into --out (docs/metrics.md
 defines every number). All the work is `jparking.eval.run_evaluation`. Two reports of the same
@@ -19,6 +21,7 @@ import sys
 from pathlib import Path
 
 from jparking.config import ConfigError, load_config
+from jparking.geometry import load_camera_config
 
 DEFAULT_WORLDS = ("configs/quickstart.yaml", "configs/tiny.yaml")
 
@@ -38,6 +41,13 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--blind-check", choices=("blank", "sky"),
                    help="also run every episode with this ablation and report the blind figures and the "
                         "paired difference sighted − blind")
+    p.add_argument("--camera-config", metavar="RIG.json",
+                   help="render the cameras with this rig (a camera_config_right_hand.json; default: "
+                        "sim.camera_config, the rig the run was trained with); the network is told it too "
+                        "unless --calibration says otherwise")
+    p.add_argument("--calibration", metavar="RIG.json",
+                   help="tell the network this rig instead of the rendered one: a car whose cameras "
+                        "moved after they were calibrated")
     p.add_argument("--config", help="YAML config: the world for --planner expert (default: "
                    + " if it exists, else ".join(DEFAULT_WORLDS) + "); for a model it must match the run")
     p.add_argument("--workers", type=int, help="episode processes (default: eval.workers)")
@@ -79,9 +89,21 @@ def _main(args) -> int:
     else:
         path = args.config or next((p for p in DEFAULT_WORLDS if Path(p).is_file()), None)
         cfg = load_config(path, args.set)
+    import dataclasses
     if args.timeout is not None:
-        import dataclasses
         cfg = cfg.replace(eval=dataclasses.replace(cfg.eval, timeout_s=args.timeout))
+    if args.calibration and args.planner != "model":
+        raise ValueError(f"--calibration is what the network is told; the {args.planner} planner has no cameras")
+    for flag, path in (("--camera-config", args.camera_config), ("--calibration", args.calibration)):
+        if path:
+            try:
+                load_camera_config(path)
+            except (FileNotFoundError, ValueError) as e:
+                raise ValueError(f"argument {flag}: {e}") from None
+    if args.camera_config:
+        cfg = cfg.replace(sim=dataclasses.replace(cfg.sim, camera_config=str(args.camera_config)))
+    if args.calibration:
+        cfg = cfg.replace(eval=dataclasses.replace(cfg.eval, calibration=str(args.calibration)))
     out = args.out or (str(Path(args.workdir) / "eval") if args.workdir else None)
     if out is None:
         raise ValueError("--out is needed without --workdir")

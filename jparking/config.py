@@ -320,8 +320,19 @@ class SimConfig:
     # Camera rig JSON in the reference's camera_config_right_hand.json format ("" = the
     # reference car's rig, docs/design.md §1).
     camera_config: str = ""
-    # Rendered image size (width, height); the rig's intrinsics are rescaled to it.
+    # Rendered image size (width, height); the rig's intrinsics are rescaled to it. A rig whose
+    # aspect ratio differs (a 4:3 camera) is rendered at this width and its own aspect ratio.
     render_size: tuple[int, int] = (480, 270)
+    # Rig randomisation of the generated tasks (docs/simulator.md; jparking's, off by default):
+    # each task's rig is drawn from rig_files (rig JSON files, uniformly; empty: camera_config),
+    # then every camera is moved by up to rig_move_m metres in a random direction, turned by up
+    # to rig_tilt_deg degrees about a random axis and its field of view changed by up to
+    # ±rig_fov_deg degrees. The task's camera_config_right_hand.json holds the rig it was
+    # rendered with, so the reader (and the reference's loader) use its true calibration.
+    rig_files: tuple[str, ...] = ()
+    rig_move_m: float = 0.0
+    rig_tilt_deg: float = 0.0
+    rig_fov_deg: float = 0.0
     # Scenes to draw tasks from (the paper's A, B, C).
     scenes: tuple[str, ...] = ("A", "B", "C")
     # Generated tasks for the train and val splits when the dataset is synthetic.
@@ -392,7 +403,10 @@ class SimConfig:
         for name in ("recovery_fraction", "misparked_prob", "aisle_obstacle_prob"):
             if not 0.0 <= getattr(self, name) <= 1.0:
                 _fail(self, name, getattr(self, name), "a fraction in [0, 1]")
-        _nonnegative(self, "recovery_offset_m", "recovery_yaw_deg")
+        _nonnegative(self, "recovery_offset_m", "recovery_yaw_deg", "rig_move_m", "rig_tilt_deg", "rig_fov_deg")
+        if self.rig_tilt_deg > 90.0 or self.rig_fov_deg >= 90.0:
+            _fail(self, "rig_tilt_deg", (self.rig_tilt_deg, self.rig_fov_deg),
+                  "rig_tilt_deg at most 90 and rig_fov_deg below 90 degrees")
         if not 1.0 <= self.min_radius_scale <= self.max_radius_scale:
             _fail(self, "min_radius_scale", self.min_radius_scale, "1 <= min_radius_scale <= max_radius_scale")
         if self.dt > 0.05:
@@ -434,6 +448,10 @@ class EvalConfig:
     # path gives the shape, the target the stop. Without it the car stops wherever the latest
     # plan's noisy end lies, and since it only reverses, those ends ratchet it ever deeper.
     clip_plan_at_target: bool = True
+    # The rig the model planner is told (camera_config_right_hand.json; "" = the rig rendered,
+    # sim.camera_config): a different file evaluates a car whose cameras moved after they were
+    # calibrated (evaluate.py --calibration).
+    calibration: str = ""
 
     def __post_init__(self):
         _positive(self, "episodes", "trajectory_pub_frequency", "target_speed", "timeout_s", "workers")

@@ -35,6 +35,7 @@ from jparking.eval.planners import Observation, Plan, Planner
 from jparking.geometry import CAMERAS, load_camera_config, se2_to_ego, wrap_angle
 from jparking.sim.car import Car
 from jparking.sim.controller import STOPPED_SPEED, Controller
+from jparking.sim.rig import render_size_for
 
 # Driven poses are kept at this rate (Hz) for plots.
 TRACE_HZ = 10.0
@@ -189,12 +190,13 @@ class _Episode:
         self.car = Car(cfg.sim, start)
         self.ctl = Controller(cfg.eval, cfg.sim)
         self.renderer = None
+        cam_cfg = load_camera_config(cfg.sim.camera_config)
+        self.render_size = render_size_for(cam_cfg, cfg.sim.render_size)
         if (needs_images or record_frames) and spec.ablation != "blank":
             from jparking.sim.renderer import Renderer
-            cam_cfg = load_camera_config(cfg.sim.camera_config)
             if spec.ablation == "sky":
                 cam_cfg = sky_camera_config(cam_cfg)
-            self.renderer = Renderer(self.scene, cam_cfg, render_size=cfg.sim.render_size)
+            self.renderer = Renderer(self.scene, cam_cfg, render_size=self.render_size)
         self.record_frames = record_frames
         self.target_xy = np.asarray(self.scene.target_pose(), np.float64)[:2]
         self.target_yaw = float(self.scene.target_pose()[2])
@@ -209,7 +211,7 @@ class _Episode:
     def images(self) -> np.ndarray:
         """What the cameras show now: (4, H, W, 3) uint8, after the episode's ablation."""
         if self.spec.ablation == "blank":
-            w, h = self.cfg.sim.render_size
+            w, h = self.render_size
             return np.zeros((len(CAMERAS), int(h), int(w), 3), np.uint8)
         return self.renderer.render(self.car.pose)
 

@@ -166,6 +166,8 @@ def run_evaluation(cfg: Config, planner_kind: str, variables, out_dir: str | Pat
     info = {"planner": planner_kind, "checkpoint": checkpoint, "seed": specs[0].seed,
             "episodes": len(specs), "scenes": ",".join(sorted({s.scene_type for s in specs})),
             "timeout_s": cfg.eval.timeout_s, "ablation": ablation, "blind_check": blind_check,
+            "rig": cfg.sim.camera_config or "the reference car's rig (built in)",
+            "calibration": (cfg.eval.calibration or "the rig rendered") if planner_kind == "model" else None,
             "workers": workers, "wall_s": round(wall, 2),
             "episodes_per_min": round(60.0 * len(everything) / wall, 2) if wall > 0 else None}
     info.update(meta or {})

@@ -146,7 +146,9 @@ class ModelPlanner:
         self.batch_size = max(int(batch_size), 1)
         self._plan = make_plan_fn(cfg)
         self.variables = jax.tree_util.tree_map(jax.numpy.asarray, variables)
-        intr, extr, _ = camera_matrices(load_camera_config(cfg.sim.camera_config), cfg.data.image_size)
+        # the rig the network is told: the calibration, which is the rendered rig unless given
+        told = cfg.eval.calibration or cfg.sim.camera_config
+        intr, extr, _ = camera_matrices(load_camera_config(told), cfg.data.image_size)
         self.intrinsics = intr.astype(np.float32)
         self.extrinsics = extr.astype(np.float32)
 

@@ -1,7 +1,7 @@
 """Write a simulated dataset in the reference's layout (docs/design.md §2).
 
     python -m jparking.sim.generate --out DIR --tasks N --val-tasks M --seed S [--scenes A,B,C] [--workers K]
-                                    [--bev-config CONFIG.yaml]
+                                    [--config CONFIG.yaml] [--set sim.KEY=VALUE] [--shard I/N] [--check]
 
 gives
 ```
@@ -30,8 +30,10 @@ slot (no yaw-change filter then: the reference's loader refuses those outside 60
 `jparking.data.inspect` names), so a learned planner sees how to correct drift.
 
 Determinism: task i of a split draws everything from (seed, split, i), so the bytes written do
-not depend on the number of workers or their scheduling. Scene seeds of different splits are
-disjoint by construction (`scene_seed`), whatever the seeds.
+not depend on the number of workers or their scheduling, nor on how the tasks are split over
+machines (`--shard I/N`; `--check` tells whether a dataset is complete). Scene seeds of
+different splits are disjoint by construction (`scene_seed`), whatever the seeds. Each task's
+rig is the configured one, or drawn per task with rig randomisation (`jparking.sim.rig`).
 """
 
 from __future__ import annotations
@@ -52,7 +54,7 @@ import numpy as np
 from jparking import geometry, tokens
 from jparking.geometry import wrap_angle
 from jparking.config import ModelConfig, SimConfig
-from jparking.sim import expert
+from jparking.sim import expert, rig
 from jparking.sim.bev_map import LABELS, BevGrid, bev_ground_truth
 from jparking.sim.renderer import Renderer
 from jparking.sim.scene import SCENE_TYPES, generate_scene
@@ -78,12 +80,9 @@ class TaskSpec:
 
 
 def camera_config_for(sim_cfg: SimConfig) -> dict:
-    """The rig of `sim_cfg` with its intrinsics at the render size (what the PNGs are)."""
-    cfg = geometry.load_camera_config(sim_cfg.camera_config or None)
-    w, h = sim_cfg.render_size
-    return {cam: {"extrinsics": {k: float(cfg[cam]["extrinsics"][k]) for k in ("x", "y", "z", "roll", "pitch", "yaw")},
-                  "intrinsics": {"width": int(w), "height": int(h), "fov": float(cfg[cam]["intrinsics"]["fov"])}}
-            for cam in geometry.CAMERAS}
+    """The configured rig of `sim_cfg` at the render size (what the PNGs of a task are when
+    the rig is not randomised)."""
+    return rig.at_render_size(geometry.load_camera_config(sim_cfg.camera_config or None), sim_cfg.render_size)
 
 
 def _frames(man, step: float) -> np.ndarray:
@@ -159,12 +158,14 @@ def plan_task(spec: TaskSpec, sim_cfg: SimConfig, max_starts: int = 30, max_scen
 
 
 def write_task(spec: TaskSpec, sim_cfg: SimConfig, bev_grid: BevGrid | None = None) -> str:
-    """Render and write one task (its bev_gt maps on `bev_grid`); returns its folder."""
+    """Render and write one task (its bev_gt maps on `bev_grid`) with its rig
+    (`rig.task_rig`); returns its folder."""
     scene, start, man, frames, recovery = plan_task(spec, sim_cfg)
     folder = Path(spec.out_dir) / (spec.folder or spec.split) / f"scene_{spec.scene_type}"
     info = {"split": spec.split, "index": spec.index, "seed": spec.seed, "recovery": recovery}
+    cam_cfg = rig.task_rig(sim_cfg, scene_seed(spec.seed, spec.split, spec.index))
     return str(write_task_folder(folder, f"task_{spec.index:04d}", scene, start, man, frames, sim_cfg, info,
-                                 bev_grid))
+                                 bev_grid, cam_cfg))
 
 
 def task_side(frames: np.ndarray) -> str:
@@ -174,20 +175,23 @@ def task_side(frames: np.ndarray) -> str:
 
 
 def write_task_folder(folder: Path, stem: str, scene, start, man, frames: np.ndarray, sim_cfg: SimConfig,
-                      info: dict, bev_grid: BevGrid | None = None) -> Path:
+                      info: dict, bev_grid: BevGrid | None = None, cam_cfg: dict | None = None) -> Path:
     """Render the maneuver `man` (its poses `frames` (F, 3), the last one parked) in `scene` and
     write it as task `<folder>/<stem>_<side>` of the reference layout, with `info` added to its
     scene.json. Written to a temporary folder first, so a task folder is always complete. The
-    bev_gt maps (when `sim_cfg.write_bev_gt`) are on `bev_grid` (default: ModelConfig's)."""
+    bev_gt maps (when `sim_cfg.write_bev_gt`) are on `bev_grid` (default: ModelConfig's). The
+    frames are rendered with `cam_cfg` (a rig at its render size; default: the configured
+    rig, `camera_config_for`), which the task's camera_config_right_hand.json holds."""
     final = Path(folder) / f"{stem}_{task_side(frames)}"
     tmp = final.with_name(final.name + ".partial")
     if tmp.exists():
         shutil.rmtree(tmp)
     for folder in (*geometry.CAMERA_FOLDERS, "measurements", "parking_goal"):
         (tmp / folder).mkdir(parents=True)
-    cam_cfg = camera_config_for(sim_cfg)
+    cam_cfg = cam_cfg or camera_config_for(sim_cfg)
     _write_json(tmp / "camera_config_right_hand.json", cam_cfg)
-    renderer = Renderer(scene, cam_cfg, render_size=sim_cfg.render_size)
+    size = (cam_cfg["CAM_FRONT"]["intrinsics"]["width"], cam_cfg["CAM_FRONT"]["intrinsics"]["height"])
+    renderer = Renderer(scene, cam_cfg, render_size=size)
     if sim_cfg.write_bev_gt:
         bev_grid = bev_grid or BevGrid.from_model(ModelConfig())
         (tmp / "bev_gt").mkdir()
@@ -240,15 +244,43 @@ def _run(args):
     return write_task(spec, sim_cfg, bev_grid)
 
 
+def task_specs(out_dir, train_tasks: int, val_tasks: int, seed: int, scenes=("A", "B", "C"),
+               split_dirs: tuple[str, str] = ("train", "val")) -> list[TaskSpec]:
+    """Every task of a dataset, train then val, scene types cycling through `scenes`."""
+    folders = dict(zip(("train", "val"), split_dirs))
+    return [TaskSpec(split, i, scenes[i % len(scenes)], int(seed), str(out_dir), folders[split])
+            for split, n in (("train", train_tasks), ("val", val_tasks)) for i in range(n)]
+
+
+def shard_of(specs: list[TaskSpec], shard: tuple[int, int]) -> list[TaskSpec]:
+    """The tasks of shard I of N: every N-th task of `specs`, from the I-th (0-based)."""
+    i, n = shard
+    return specs[i::n]
+
+
+def task_folder_of(spec: TaskSpec) -> Path | None:
+    """The complete folder of task `spec` when one is written (folders are complete or absent:
+    a task is written under a .partial name and renamed), else None."""
+    scene_dir = Path(spec.out_dir) / (spec.folder or spec.split) / f"scene_{spec.scene_type}"
+    found = [p for p in scene_dir.glob(f"task_{spec.index:04d}_*") if not p.name.endswith(".partial")]
+    return found[0] if len(found) == 1 else None
+
+
 def generate_dataset(out_dir, train_tasks: int, val_tasks: int, seed: int, scenes=("A", "B", "C"),
                      workers: int = 2, sim_cfg: SimConfig | None = None, progress: bool = True,
                      overwrite: bool = False, split_dirs: tuple[str, str] = ("train", "val"),
-                     bev_grid: BevGrid | None = None) -> list[str]:
+                     bev_grid: BevGrid | None = None, shard: tuple[int, int] | None = None) -> list[str]:
     """Write `train_tasks` + `val_tasks` tasks under out_dir/train and out_dir/val (the folder
     names `split_dirs`), scene types cycling through `scenes`, over `workers` processes. Returns
     the task folders. A split folder that already holds tasks is an error unless `overwrite`
     (which removes it first). The bev_gt maps are written on `bev_grid` (default: the default
-    ModelConfig's BEV grid)."""
+    ModelConfig's BEV grid).
+
+    `shard` (I, N) writes only shard I of N (`shard_of`), into folders other shards may be
+    writing too: the tasks of the shard already complete are kept (a rerun of a killed shard
+    goes on where it stopped) unless `overwrite`, which rewrites them; other tasks are never
+    touched. Task i draws everything from (seed, split, i), so N shards together write the very
+    bytes one run writes; `check_dataset` tells whether they are all there."""
     sim_cfg = sim_cfg or SimConfig()
     scenes = tuple(scenes)
     bad = [s for s in scenes if s not in SCENE_TYPES]
@@ -256,24 +288,33 @@ def generate_dataset(out_dir, train_tasks: int, val_tasks: int, seed: int, scene
         raise ValueError(f"scenes {scenes!r}: expected a non-empty subset of {list(SCENE_TYPES)}")
     if train_tasks < 1 or val_tasks < 0:
         raise ValueError(f"train_tasks={train_tasks}, val_tasks={val_tasks}: need >= 1 train task and >= 0 val tasks")
+    if shard is not None and not (len(shard) == 2 and 0 <= shard[0] < shard[1]):
+        raise ValueError(f"shard = {shard!r}: expected (I, N) with 0 <= I < N")
+    rig.load_rig_files(sim_cfg)  # a bad rig file fails here, naming it, before any worker starts
     out = Path(out_dir)
     folders = dict(zip(("train", "val"), split_dirs))
-    for split in ("train", "val"):
-        d = out / folders[split]
-        if d.exists() and any(d.iterdir()):
-            if not overwrite:
-                raise FileExistsError(f"{d} already holds data; choose another --out or pass --overwrite")
-            shutil.rmtree(d)
+    if shard is None:
+        for split in ("train", "val"):
+            d = out / folders[split]
+            if d.exists() and any(d.iterdir()):
+                if not overwrite:
+                    raise FileExistsError(f"{d} already holds data; choose another --out or pass --overwrite")
+                shutil.rmtree(d)
     out.mkdir(parents=True, exist_ok=True)
-    specs = [TaskSpec(split, i, scenes[i % len(scenes)], int(seed), str(out), folders[split])
-             for split, n in (("train", train_tasks), ("val", val_tasks)) for i in range(n)]
+    specs = task_specs(out, train_tasks, val_tasks, seed, scenes, split_dirs)
+    results = []
+    if shard is not None:
+        specs = shard_of(specs, shard)
+        if not overwrite:
+            done = {s: task_folder_of(s) for s in specs}
+            results = [str(f) for f in done.values() if f is not None]
+            specs = [s for s in specs if done[s] is None]
     jobs = [(s, sim_cfg, bev_grid) for s in specs]
     bar = None
     if progress:
         from tqdm import tqdm
         bar = tqdm(total=len(jobs), desc="tasks", unit="task", file=sys.stderr)
-    results = []
-    if workers <= 1:
+    if workers <= 1 or len(jobs) <= 1:
         for job in jobs:
             results.append(_run(job))
             if bar is not None:
@@ -288,6 +329,44 @@ def generate_dataset(out_dir, train_tasks: int, val_tasks: int, seed: int, scene
     if bar is not None:
         bar.close()
     return results
+
+
+def check_dataset(out_dir, train_tasks: int, val_tasks: int, seed: int, scenes=("A", "B", "C"),
+                  split_dirs: tuple[str, str] = ("train", "val")) -> list[str]:
+    """What is wrong with the dataset `generate_dataset` would write with these arguments (for
+    instance from N shards): each problem one line (a task missing, half-written, written twice
+    or from other arguments, a task folder no task of these arguments has); [] when complete."""
+    specs = task_specs(out_dir, train_tasks, val_tasks, seed, tuple(scenes), split_dirs)
+    problems, expected = [], set()
+    for s in specs:
+        scene_dir = Path(s.out_dir) / (s.folder or s.split) / f"scene_{s.scene_type}"
+        found = sorted(scene_dir.glob(f"task_{s.index:04d}_*"))
+        complete = [p for p in found if not p.name.endswith(".partial")]
+        expected.update(found)
+        if not complete:
+            half = " (only a half-written .partial folder)" if found else ""
+            problems.append(f"{s.split} task {s.index} (scene {s.scene_type}): missing under {scene_dir}{half}")
+            continue
+        if len(complete) > 1:
+            problems.append(f"{s.split} task {s.index}: written {len(complete)} times: {[p.name for p in complete]}")
+        for p in found:
+            if p.name.endswith(".partial"):
+                problems.append(f"{p}: a half-written task folder (its writer was stopped); rerun that shard")
+        try:
+            info = json.loads((complete[0] / "scene.json").read_text())
+        except (OSError, ValueError) as e:
+            problems.append(f"{complete[0]}: unreadable scene.json ({e})")
+            continue
+        got = {k: info.get(k) for k in ("split", "index", "seed")}
+        want = {"split": s.split, "index": s.index, "seed": int(seed)}
+        if got != want:
+            problems.append(f"{complete[0]}: written for {got}, expected {want} (another --seed or dataset?)")
+    for split in ("train", "val"):
+        root = Path(out_dir) / split_dirs[("train", "val").index(split)]
+        for p in sorted(root.glob("scene_*/task_*")) if root.is_dir() else []:
+            if p not in expected:
+                problems.append(f"{p}: no task of these arguments (more --tasks, other --scenes?)")
+    return problems
 
 
 # ----------------------------------------------------------------------------------------------
@@ -328,6 +407,17 @@ def check_writable(parser: argparse.ArgumentParser, flag: str, path: Path) -> No
         parser.error(f"argument {flag}: cannot write to {path}: {e.strerror or e}")
 
 
+def parse_shard(text: str) -> tuple[int, int]:
+    """'I/N' (0 <= I < N) -> (I, N)."""
+    try:
+        i, n = (int(t) for t in text.split("/"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected I/N (shard I of N, 0 <= I < N), got {text!r}") from None
+    if not 0 <= i < n:
+        raise argparse.ArgumentTypeError(f"expected I/N with 0 <= I < N, got {text!r}")
+    return i, n
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="python -m jparking.sim.generate", description=__doc__.split("\n\n")[0])
     p.add_argument("--out", required=True, type=Path, help="dataset root (train/ and val/ go under it)")
@@ -336,26 +426,58 @@ def main(argv=None) -> int:
     p.add_argument("--seed", type=int, default=0, help="dataset seed")
     p.add_argument("--scenes", type=parse_scenes, default=SCENE_TYPES, help="scene types, e.g. A,B,C")
     p.add_argument("--workers", type=_positive_int("--workers", 1), default=2, help="processes")
-    p.add_argument("--overwrite", action="store_true", help="replace existing train/ and val/ folders")
+    p.add_argument("--overwrite", action="store_true",
+                   help="replace existing train/ and val/ folders (with --shard: this shard's tasks only)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--config", type=Path, default=None,
+                   help="a jparking YAML config: its sim section (render size, clutter, rig randomisation, "
+                        "...) and its model's BEV grid (default: the built-in defaults)")
+    p.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
+                   help="override a value of --config (or of the defaults), e.g. sim.rig_move_m=0.05")
     p.add_argument("--bev-config", type=Path, default=None,
                    help="a jparking YAML config whose model BEV grid the bev_gt maps are written on "
-                        "(default: the reference's 200x200 grid)")
+                        "(default: --config's, else the reference's 200x200 grid)")
+    p.add_argument("--shard", type=parse_shard, default=None, metavar="I/N",
+                   help="write only shard I of N (0-based): N machines, one shard each, write together "
+                        "the bytes one machine writes; a rerun keeps the shard's finished tasks")
+    p.add_argument("--check", action="store_true",
+                   help="write nothing: check that the dataset these arguments describe is complete "
+                        "(every task once, none half-written, none extra); exit 1 if not")
     args = p.parse_args(argv)
+    if args.check:
+        problems = check_dataset(args.out, args.tasks, args.val_tasks, args.seed, args.scenes)
+        for line in problems[:50]:
+            print(line)
+        if len(problems) > 50:
+            print(f"... and {len(problems) - 50} more")
+        total = args.tasks + args.val_tasks
+        print(f"{args.out}: {'complete' if not problems else 'INCOMPLETE'}: {total} tasks expected, "
+              f"{len(problems)} problem(s)")
+        return 0 if not problems else 1
     check_writable(p, "--out", args.out)
-    bev_grid = None
+    from jparking.config import ConfigError, load_config
+    try:
+        cfg = load_config(args.config, args.set)
+    except ConfigError as e:
+        p.error(f"argument --config/--set: {e}")
+    except FileNotFoundError as e:
+        p.error(f"argument --config: {e}")
+    bev_grid = BevGrid.from_model(cfg.model) if args.config is not None else None
     if args.bev_config is not None:
-        from jparking.config import ConfigError, load_config
         try:
             bev_grid = BevGrid.from_model(load_config(args.bev_config).model)
         except ConfigError as e:
             p.error(f"argument --bev-config: {e}")
     try:
         tasks = generate_dataset(args.out, args.tasks, args.val_tasks, args.seed, args.scenes, args.workers,
-                                 progress=not args.no_progress, overwrite=args.overwrite, bev_grid=bev_grid)
+                                 sim_cfg=cfg.sim, progress=not args.no_progress, overwrite=args.overwrite,
+                                 bev_grid=bev_grid, shard=args.shard)
     except FileExistsError as e:
         p.error(f"argument --out: {e}")
-    print(f"wrote {len(tasks)} tasks under {args.out}")
+    except (FileNotFoundError, ValueError) as e:  # a rig file of sim.rig_files / sim.camera_config
+        p.error(f"argument --config: {e}")
+    where = f" (shard {args.shard[0]}/{args.shard[1]})" if args.shard else ""
+    print(f"wrote {len(tasks)} tasks under {args.out}{where}")
     return 0
 
 

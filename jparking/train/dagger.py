@@ -217,6 +217,7 @@ def label_one(job: LabelJob, cfg: Config) -> list[tuple[str, str]]:
     written without being planned again; the oracle is deterministic, so the tasks chosen are
     the same as without the interruption."""
     from jparking.sim.bev_map import BevGrid
+    from jparking.sim import rig
     from jparking.sim.generate import write_task_folder
     from jparking.sim.scene import Scene
 
@@ -240,8 +241,10 @@ def label_one(job: LabelJob, cfg: Config) -> list[tuple[str, str]]:
         frames = man.sample(cfg.sim.expert_speed / cfg.sim.record_hz)
         frames[0] = pose  # exactly the visited state (the maneuver's start agrees to < 1 mm)
         info = {**job.info, "replan": j, "visited_pose": [x, y, yaw], "visited_time_s": t}
+        # with rig randomisation on, each labelled task draws its own rig too (lot seed, re-plan)
+        cam_cfg = rig.task_rig(cfg.sim, int(np.random.SeedSequence([scene.seed, j]).generate_state(1)[0]))
         path = write_task_folder(Path(job.folder), stem, scene, pose, man, frames, cfg.sim, info,
-                                 BevGrid.from_model(cfg.model))
+                                 BevGrid.from_model(cfg.model), cam_cfg)
         out.append(("written", str(path)))
         written += 1
     return out

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from jparking import geometry
-from jparking.sim.generate import SPLITS, generate_dataset, scene_seed
+from jparking.sim.generate import SPLITS, check_dataset, generate_dataset, main, scene_seed
 from jparking.sim.scene import Scene
 
 from jparking.config import SimConfig
@@ -135,6 +135,10 @@ def _cli(*args):
 @pytest.mark.parametrize("args,flag,words", [
     (["--tasks", "0"], "--tasks", ">= 1"),
     (["--tasks", "1", "--scenes", "A,X"], "--scenes", "unknown scene"),
+    (["--tasks", "1", "--shard", "2/2"], "--shard", "0 <= I < N"),
+    (["--tasks", "1", "--shard", "first"], "--shard", "expected I/N"),
+    (["--tasks", "1", "--set", "sim.rig_files=[no_such_rig.json]"], "--config", "no_such_rig.json: camera config not found"),
+    (["--tasks", "1", "--set", "sim.rig_move_m=-1"], "--config/--set", "rig_move_m"),
 ])
 def test_cli_rejects_bad_arguments(tmp_path, args, flag, words):
     r = _cli("--out", str(tmp_path / "d"), *args)
@@ -148,3 +152,42 @@ def test_cli_rejects_an_unwritable_directory(tmp_path):
     r = _cli("--out", str(blocker / "data"), "--tasks", "1")
     assert r.returncode == 2
     assert "argument --out" in r.stderr and "cannot write" in r.stderr, r.stderr
+
+
+def test_shards_write_the_bytes_of_one_run_and_the_check_finds_what_is_missing(tmp_path, capsys):
+    """N machines, one shard each, write exactly the files one machine writes; the check names a
+    missing task, a half-written one and an extra one; a rerun of a shard fills in what it lacks."""
+    one, many = tmp_path / "one", tmp_path / "many"
+    args = dict(train_tasks=3, val_tasks=2, seed=5, scenes=("B", "C"))
+    generate_dataset(one, **args, workers=1, sim_cfg=TINY_SIM, progress=False)
+    for i in range(3):
+        generate_dataset(many, **args, workers=1, sim_cfg=TINY_SIM, progress=False, shard=(i, 3))
+    assert _digest(many) == _digest(one)
+    assert check_dataset(many, **args) == []
+    assert main(["--out", str(many), "--tasks", "3", "--val-tasks", "2", "--seed", "5", "--scenes", "B,C",
+                 "--check"]) == 0
+    assert "complete: 5 tasks expected" in capsys.readouterr().out
+
+    import shutil
+    lost = next((many / "val" / "scene_C").glob("task_0001_*"))  # val task 1 is in shard (3 + 1) % 3 = 1
+    shutil.rmtree(lost)
+    half = many / "train" / "scene_B" / "task_0002_left.partial"
+    half.mkdir()
+    extra = many / "train" / "scene_B" / "task_0008_left"
+    extra.mkdir()
+    problems = check_dataset(many, **args)
+    assert len(problems) == 3, problems
+    assert any("val task 1 (scene C): missing" in p for p in problems)
+    assert any(".partial" in p and "half-written" in p for p in problems)
+    assert any("task_0008_left" in p and "no task of these arguments" in p for p in problems)
+    assert main(["--out", str(many), "--tasks", "3", "--val-tasks", "2", "--seed", "5", "--scenes", "B,C",
+                 "--check"]) == 1
+    assert "INCOMPLETE" in capsys.readouterr().out
+    half.rmdir()
+    extra.rmdir()
+    written = generate_dataset(many, **args, workers=1, sim_cfg=TINY_SIM, progress=False, shard=(1, 3))
+    assert len(written) == 2  # the shard's kept task and the one written again
+    assert _digest(many) == _digest(one)
+    assert check_dataset(many, **args) == []
+    # another seed's dataset is not this one
+    assert all("another --seed" in p for p in check_dataset(many, 3, 2, 6, ("B", "C")))
