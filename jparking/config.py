@@ -299,10 +299,15 @@ class TrainConfig:
     # SIGTERM); past it the process exits with a line naming the checkpoint to resume from. Keep
     # it above the slowest host's compilation, validation and save (docs/multihost.md).
     barrier_timeout_s: int = 1200
+    # Global batches put on the devices ahead of the step that trains on them (the host reads
+    # and sends them while a step runs; docs/design.md §6). The host reads the loss only every
+    # log_every_steps (and before a checkpoint): a non-finite loss stops the run at most that
+    # many steps after it appeared, before anything of it is saved.
+    device_prefetch: int = 2
 
     def __post_init__(self):
         _positive(self, "epochs", "batch_size", "val_every_epochs", "keep_best", "log_every_steps",
-                  "barrier_timeout_s")
+                  "barrier_timeout_s", "device_prefetch")
         _nonnegative(self, "warmup_steps", "save_every_steps", "val_greedy_samples")
         if not self.learning_rate > 0:
             _fail(self, "learning_rate", self.learning_rate, "a positive number")

@@ -8,6 +8,7 @@ replicated; under `jit` the BatchNorm statistics are then over the global batch.
 
 from __future__ import annotations
 
+import collections
 import json
 import logging
 import math
@@ -43,6 +44,34 @@ class NonFiniteLoss(RuntimeError):
     pass
 
 
+class DeviceFeed:
+    """Global batches sent to the devices ahead of the step that trains on them.
+
+    `fill()` (called right after a step is dispatched, while it runs) reads up to `depth`
+    batches from the input iterator and starts their transfers (`put`); `next()` hands the
+    oldest over. Each batch is kept with the iterator's state from just before it was read, so
+    `get_state()` is the position of the first batch not yet trained on: a checkpoint taken
+    with batches in flight resumes with exactly those batches. At most `remaining` batches are
+    read (never past the run's last step)."""
+
+    def __init__(self, it, put, depth: int, remaining: int):
+        self.it, self.put, self.depth, self.remaining = it, put, max(int(depth), 1), int(remaining)
+        self.queue: collections.deque = collections.deque()
+
+    def fill(self) -> None:
+        while len(self.queue) < self.depth and self.remaining > 0:
+            state = self.it.get_state()
+            self.queue.append((state, self.put(next(self.it))))
+            self.remaining -= 1
+
+    def next(self) -> dict:
+        self.fill()
+        return self.queue.popleft()[1]
+
+    def get_state(self):
+        return self.queue[0][0] if self.queue else self.it.get_state()
+
+
 @struct.dataclass
 class TrainState:
     step: jax.Array
@@ -76,7 +105,8 @@ def make_train_step(cfg: Config, model: ParkingModel, tx: optax.GradientTransfor
         (_, (terms, batch_stats)), grads = jax.value_and_grad(objective, has_aux=True)(state.params)
         updates, opt_state = tx.update(grads, state.opt_state, state.params)
         params = optax.apply_updates(state.params, updates)
-        metrics = {**terms, "grad_norm": optax.global_norm(grads)}
+        # the updated parameters' norm: finite exactly when they all are (checked before a save)
+        metrics = {**terms, "grad_norm": optax.global_norm(grads), "param_norm": optax.global_norm(params)}
         return state.replace(step=state.step + 1, params=params, batch_stats=batch_stats,
                              opt_state=opt_state), metrics
 
@@ -306,7 +336,7 @@ def train_and_evaluate(cfg: Config, workdir: str | Path, data_dir: str | None = 
             return
         test_delay()
         meta = {"step": step, "epoch": step // spec.steps_per_epoch if epoch is None else epoch,
-                "data_state": it.get_state(), "val_loss": val_loss}
+                "data_state": feed.get_state(), "val_loss": val_loss}
         if val_loss is None:
             ckpts.save_latest(step, state.variables, state.train_part(), meta)
         else:
@@ -373,28 +403,46 @@ def train_and_evaluate(cfg: Config, workdir: str | Path, data_dir: str | None = 
     t0, seen = time.time(), 0
     bar = tqdm(total=total, initial=step, disable=not main, dynamic_ncols=True, desc="train")
     lost = None
+    # The host never waits for a step, except to read the metrics at a log step or before a
+    # checkpoint: the next batches are on the devices while a step runs (DeviceFeed). Several
+    # fake CPU devices in one process deadlock in their collectives when steps queue up, so
+    # there (and only there) every step is waited for.
+    wait_each_step = jax.default_backend() == "cpu" and jax.local_device_count() > 1
+    feed = DeviceFeed(it, to_global, cfg.train.device_prefetch, total - step)
+    checked = step  # the last step whose loss and gradient norm were read and found finite
+
+    def read(metrics) -> tuple[float, float]:
+        """(loss, gradient norm) of the step just run; a non-finite loss, gradient or updated
+        parameter stops the run before anything of it is saved (the last good checkpoint is kept)."""
+        nonlocal checked
+        loss, gnorm, pnorm = (float(v) for v in jax.device_get((metrics["loss"], metrics["grad_norm"],
+                                                                 metrics["param_norm"])))
+        if not all(math.isfinite(v) for v in (loss, gnorm, pnorm)):
+            raise NonFiniteLoss(f"non-finite loss {loss} (gradient norm {gnorm}, parameter norm {pnorm}) at step "
+                                f"{step}, all finite at step {checked}; the last good checkpoint in "
+                                f"{workdir / 'checkpoints/latest'} is kept")
+        checked = step
+        return loss, gnorm
+
     test_delay()  # before the first step
     try:
         with _StopFlag() as stop:
             while step < total:
-                batch = next(it)
-                state, metrics = train_step(state, to_global(batch))
-                # Waiting for every step keeps fake-CPU-device collectives from deadlocking
-                # (seen with several fake CPU devices in one process) and lets a non-finite loss stop the run at its step.
-                loss = float(jax.block_until_ready(metrics["loss"]))
-                if not math.isfinite(loss):
-                    raise NonFiniteLoss(f"non-finite loss {loss} at step {step}; the last good checkpoint "
-                                        f"in {workdir / 'checkpoints/latest'} is kept")
+                state, metrics = train_step(state, feed.next())
+                feed.fill()  # the next batches' reading and transfer overlap this step
+                if wait_each_step:
+                    jax.block_until_ready(metrics["loss"])
                 step += 1
                 watchdog.progress(f"step {step}")
                 seen += cfg.train.batch_size
                 epoch_end = step % spec.steps_per_epoch == 0
                 if step % cfg.train.log_every_steps == 0 or epoch_end:
+                    loss, gnorm = read(metrics)
                     # throughput since the previous log point (the first one includes compiling)
                     now = time.time()
                     rate = seen / max(now - t0, 1e-9)
                     t0, seen = now, 0
-                    last = {"loss": loss, "grad_norm": float(metrics["grad_norm"]), "samples_per_s": rate,
+                    last = {"loss": loss, "grad_norm": gnorm, "samples_per_s": rate,
                             "epoch": step / spec.steps_per_epoch}
                     if "bev_seg_loss" in metrics:
                         last["bev_seg_loss"] = float(metrics["bev_seg_loss"])
@@ -416,11 +464,13 @@ def train_and_evaluate(cfg: Config, workdir: str | Path, data_dir: str | None = 
                     save(step)
                     t0 = time.time()  # validation and saving are not training throughput
                 elif cfg.train.save_every_steps and step % cfg.train.save_every_steps == 0:
+                    read(metrics)
                     save(step)
                 # A signal may reach only some processes: all stop at the first step any has seen it.
                 if agree(stop.raised is not None):
                     why = stop.raised or "a signal to another process"
                     watchdog.stopping = why
+                    read(metrics)
                     save(step)
                     ckpts.wait()  # bounded by train.barrier_timeout_s (orbax, the watchdog)
                     watchdog.progress(f"saved checkpoint {step} after {why}")
@@ -428,6 +478,8 @@ def train_and_evaluate(cfg: Config, workdir: str | Path, data_dir: str | None = 
                         tqdm.write(f"{why}: saved step {step} to {workdir / 'checkpoints/latest'}; exiting")
                     break
             if step >= total:
+                if checked != step:
+                    read(metrics)
                 save(step)
     except Exception as e:
         if multi and not isinstance(e, (NonFiniteLoss, PeerLost)) and is_peer_error(e):

@@ -139,9 +139,14 @@ def test_bad_flags_and_configs(tmp_path, small_dataset):
 
 
 def test_non_finite_loss_stops_with_step(tmp_path, small_dataset):
-    r = _train(tmp_path / "nan", small_dataset, "train.learning_rate=1.0e+30", "train.epochs=3", check=False)
+    r = _train(tmp_path / "nan", small_dataset, "train.learning_rate=1.0e+30", "train.epochs=3",
+               "train.save_every_steps=1", check=False)
     # (a learning rate of 1e30 sends the parameters to infinity after the first update)
-    assert r.returncode == 1 and "non-finite loss" in r.stderr and "at step" in r.stderr
+    assert r.returncode == 1 and "non-finite loss" in r.stderr and "at step 1," in r.stderr, r.stderr[-1500:]
+    # checked before every save: not even the first step's infinite parameters were written
+    latest = tmp_path / "nan" / "checkpoints" / "latest"
+    saved = [p.name for p in latest.glob("*") if p.name.isdigit()] if latest.is_dir() else []
+    assert saved == []
 
 
 @pytest.mark.slow
