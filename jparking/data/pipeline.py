@@ -5,14 +5,14 @@ MapDataset.source(samples)
   .shuffle(seed)                      # a new permutation every epoch (seed folded with it)
   .slice(: steps_per_epoch·B)         # whole global batches per epoch, no straddling
   .repeat(epochs)
-  .map(DecodeSample)                  # PNG -> nearest resize -> [0,1] -> ImageNet norm (OpenCV)
+  .map(DecodeSample)                  # PNG -> nearest resize (OpenCV), uint8
   .batch(B / process_count)           # this process's share of a global batch ...
   [process_index :: process_count]    # ... global batch g = local batches g·P .. g·P+P-1
   .to_iter_dataset(ReadOptions(read_threads, prefetch_buffer)).mp_prefetch(workers)
 ```
 
 Every batch is a dict of numpy arrays with fixed shapes:
-images (b, 4, H, W, 3) float32, intrinsics (b, 4, 3, 3), extrinsics (b, 4, 4, 4), target (b, 2),
+images (b, 4, H, W, 3) uint8 RGB (the model normalises them on the device), intrinsics (b, 4, 3, 3), extrinsics (b, 4, 4, 4), target (b, 2),
 tokens (b, T) int32, points (b, P, 2) float32, num_points (b,) int32, index (b,) int32 (the
 sample's position in its split), target_yaw (b,) float32 (the parked heading in the ego frame);
 and bev_gt (b, X, Y) int32 (the frame's true BEV labels) when the samples were read with a BEV grid.
@@ -31,7 +31,7 @@ import numpy as np
 
 from jparking.config import DataConfig
 from jparking.data.reader import Sample
-from jparking.data.transforms import preprocess_images
+from jparking.data.transforms import resize_images
 from jparking.sim.bev_map import NUM_CLASSES
 
 
@@ -49,7 +49,7 @@ class DecodeSample(grain.transforms.Map):
             if bgr is None:
                 raise ValueError(f"{path}: cannot decode PNG (sample {s.name})")
             imgs.append(cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB))
-        out = decoded_arrays(s, preprocess_images(imgs, self.cfg))
+        out = decoded_arrays(s, resize_images(imgs, self.cfg))
         if s.bev_gt_path:
             out["bev_gt"] = read_bev_gt(s.bev_gt_path, s.name)
         return out

@@ -35,6 +35,17 @@ def resize_nearest(img: np.ndarray, size_hw: tuple[int, int]) -> np.ndarray:
     return cv2.resize(img, (w, h), interpolation=RESIZE)
 
 
+def resize_images(images_rgb, data_cfg: DataConfig) -> np.ndarray:
+    """(N, h, w, 3) uint8 RGB (an array or a list of images) -> (N, H, W, 3) uint8, each resized
+    to `image_size` (`resize_nearest`): what the input pipeline sends to the devices, where
+    the model normalises it (models.parking_model.normalise_images)."""
+    h, w = data_cfg.image_size
+    out = np.empty((len(images_rgb), h, w, 3), np.uint8)
+    for i, img in enumerate(images_rgb):  # N = 4 cameras; not inside jitted code
+        out[i] = resize_nearest(np.ascontiguousarray(img), (h, w))
+    return out
+
+
 def preprocess_images(images_rgb, data_cfg: DataConfig) -> np.ndarray:
     """(N, h, w, 3) uint8 RGB (an array or a list of images) -> (N, H, W, 3) float32: nearest
     resize to `image_size` (`resize_nearest`), [0, 1], ImageNet mean/std."""

@@ -154,7 +154,7 @@ class ModelPlanner:
 
     def plan_arrays(self, images: np.ndarray, target: np.ndarray, intrinsics: np.ndarray | None = None,
                     extrinsics: np.ndarray | None = None) -> dict[str, np.ndarray]:
-        """Run the network on preprocessed images (B, 4, H, W, 3) float32 and targets (B, 2)
+        """Run the network on resized images (B, 4, H, W, 3) (uint8, or float32 normalised) and targets (B, 2)
         (camera matrices (B, 4, 3, 3) / (B, 4, 4, 4): the simulated rig's unless given);
         returns numpy raw_points, num_valid, points, headings with B rows."""
         b = images.shape[0]
@@ -164,8 +164,8 @@ class ModelPlanner:
             extrinsics = np.broadcast_to(self.extrinsics, (b, *self.extrinsics.shape))
         out = {k: [] for k in ("raw_points", "num_valid", "points", "headings")}
         for start in range(0, b, self.batch_size):
-            rows = [np.asarray(a[start:start + self.batch_size], np.float32)
-                    for a in (images, intrinsics, extrinsics, target)]
+            rows = [np.asarray(images[start:start + self.batch_size])] + [
+                np.asarray(a[start:start + self.batch_size], np.float32) for a in (intrinsics, extrinsics, target)]
             real = rows[0].shape[0]
             if real < self.batch_size:  # pad to the compiled batch by repeating the last row
                 rows = [np.concatenate([a, np.repeat(a[-1:], self.batch_size - real, 0)]) for a in rows]
@@ -175,11 +175,11 @@ class ModelPlanner:
         return {k: np.concatenate(v) for k, v in out.items()}
 
     def plan(self, observations: Sequence[Observation]) -> list[Plan | None]:
-        from jparking.data.transforms import preprocess_images
+        from jparking.data.transforms import resize_images
 
         if not observations:
             return []
-        images = np.stack([preprocess_images(o.images, self.cfg.data) for o in observations])
+        images = np.stack([resize_images(o.images, self.cfg.data) for o in observations])
         target = np.stack([np.asarray(o.target_ego, np.float32) for o in observations])
         if self.cfg.model.target_shape == "oriented":
             yaw = np.array([[o.target_yaw_ego] for o in observations], np.float32)

@@ -16,7 +16,8 @@ Public API:
                                 mutable=['batch_stats'])
     plan = make_plan_fn(cfg); res = plan(variables, images, intrinsics, extrinsics, target)
 
-`batch`: images (B, N, H, W, 3) float32 ImageNet-normalised; intrinsics (B, N, 3, 3) for H×W;
+`batch`: images (B, N, H, W, 3) uint8 RGB (normalised on the device, `normalise_images`) or
+float32 ImageNet-normalised; intrinsics (B, N, 3, 3) for H×W;
 extrinsics (B, N, 4, 4) veh2cam; target (B, 2) ego metres; tokens (B, seq_len) int32
 (transformer decoder); points/num_points are not used by the network (the GRU loss uses them).
 Output: {'logits': (B, seq_len − 1, V)} for the transformer decoder (input tokens[:, :-1]), or
@@ -78,6 +79,17 @@ class BevSegHead(nn.Module):
         return Conv2d(self.classes, 1, use_bias=True, dtype=self.dtype, name="conv2")(x).astype(jnp.float32)
 
 
+def normalise_images(images: jax.Array, data_cfg) -> jax.Array:
+    """uint8 RGB images (resized, as the input pipeline sends them: 4x fewer bytes than float32)
+    -> ImageNet-normalised float32, (v / 255 - mean) / std, on the device; float images are
+    taken as normalised already (the reference's convention) and pass unchanged."""
+    if images.dtype != jnp.uint8:
+        return images
+    mean = jnp.asarray(data_cfg.image_mean, jnp.float32)
+    std = jnp.asarray(data_cfg.image_std, jnp.float32)
+    return (images.astype(jnp.float32) / jnp.float32(255.0) - mean) / std
+
+
 class ParkingModel(nn.Module):
     """ParkingE2E: surround images + target → token logits (or GRU points)."""
 
@@ -107,7 +119,7 @@ class ParkingModel(nn.Module):
     def encode_with_bev(self, images, intrinsics, extrinsics, target, train: bool = False):
         """(fused BEV map, camera BEV map (B, X, Y, Z·C)) of `encode`."""
         m = self.cfg.model
-        bev = self.lss_bev_model(images, intrinsics, extrinsics, train)
+        bev = self.lss_bev_model(normalise_images(images, self.cfg.data), intrinsics, extrinsics, train)
         noise = self.make_rng("noise") if (train and m.add_noise_to_target) else None
         heat = target_heatmap(target, m, noise)
         cam_feat = self.image_res_encoder(bev, train)

@@ -21,7 +21,7 @@ def test_shapes_and_epochs(small_dataset):
     ds = make_dataset(samples, CFG, spec, seed=3)
     assert len(ds) == spec.total_steps
     b = ds[0]
-    assert b["images"].shape == (8, 4, 32, 32, 3) and b["images"].dtype == np.float32
+    assert b["images"].shape == (8, 4, 32, 32, 3) and b["images"].dtype == np.uint8
     assert b["intrinsics"].shape == (8, 4, 3, 3) and b["extrinsics"].shape == (8, 4, 4, 4)
     assert b["tokens"].shape == (8, 63) and b["tokens"].dtype == np.int32
     assert b["points"].shape == (8, 30, 2) and b["target"].shape == (8, 2)

@@ -9,6 +9,7 @@ import sys
 from pathlib import Path
 
 import cv2
+import jax.numpy as jnp
 import numpy as np
 import pytest
 from PIL import Image
@@ -136,12 +137,19 @@ def test_image_normalisation_and_intrinsics(small_dataset):
     samples, _ = scan_split(small_dataset, "train", cfg)
     s = samples[3]
     out = DecodeSample(cfg).map(s)
-    assert out["images"].shape == (4, 32, 64, 3) and out["images"].dtype == np.float32
+    # the pipeline sends the resized bytes; the model normalises them on the device
+    assert out["images"].shape == (4, 32, 64, 3) and out["images"].dtype == np.uint8
     raw = cv2.cvtColor(cv2.imread(s.image_paths[2]), cv2.COLOR_BGR2RGB)
     # nearest neighbour as the reference's PIL Image.NEAREST (pixel centres)
     resized = np.asarray(Image.fromarray(raw).resize((64, 32), resample=Image.NEAREST))
+    np.testing.assert_array_equal(out["images"][2], resized)
+    from jparking.models.parking_model import normalise_images
     want = (resized / 255.0 - np.array([0.485, 0.456, 0.406])) / np.array([0.229, 0.224, 0.225])
-    np.testing.assert_allclose(out["images"][2], want, atol=1e-5)
+    got = np.asarray(normalise_images(jnp.asarray(out["images"]), cfg))
+    assert got.dtype == np.float32
+    np.testing.assert_allclose(got[2], want, atol=1e-5)
+    # and an image already normalised (float) passes unchanged
+    np.testing.assert_array_equal(np.asarray(normalise_images(jnp.asarray(got), cfg)), got)
     f = CAM_W / (2 * math.tan(math.radians(127) / 2))
     k = s.intrinsics[0]
     np.testing.assert_allclose([k[0, 0], k[1, 1], k[0, 2], k[1, 2]],

@@ -62,6 +62,22 @@ def test_tiny_plan_runs_with_documented_shapes(tiny_cfg, tiny_vars):
         assert 0 <= n <= 30
 
 
+def test_uint8_images_plan_as_the_same_images_normalised_on_the_host(tiny_cfg, tiny_vars):
+    from jparking.data.transforms import preprocess_images
+
+    b = dummy_batch(tiny_cfg, 2)
+    h, w = tiny_cfg.data.image_size
+    raw = np.random.default_rng(1).integers(0, 256, size=(2, 4, h, w, 3), dtype=np.uint8)
+    host = np.stack([preprocess_images(r, tiny_cfg.data) for r in raw])
+    plan = make_plan_fn(tiny_cfg)
+    a = plan(tiny_vars, jnp.asarray(raw), b["intrinsics"], b["extrinsics"], b["target"])
+    f = plan(tiny_vars, jnp.asarray(host), b["intrinsics"], b["extrinsics"], b["target"])
+    fused = [ParkingModel(tiny_cfg).apply(tiny_vars, jnp.asarray(x), b["intrinsics"], b["extrinsics"], b["target"],
+                                          method=ParkingModel.encode) for x in (raw, host)]
+    np.testing.assert_allclose(np.asarray(fused[0]), np.asarray(fused[1]), rtol=1e-4, atol=1e-5)
+    np.testing.assert_array_equal(np.asarray(a.tokens), np.asarray(f.tokens))
+
+
 def test_tokens_to_points_cuts_at_eos_and_repeats_the_last_point(tiny_cfg):
     d = tiny_cfg.data
     tok = np.full((2, 60), d.pad, np.int32)
