@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 
 
-def tokenize(values: np.ndarray, token_nums: int = 1200, xy_max: float = 12.0) -> np.ndarray:
+def tokenize(values: np.ndarray, token_nums: int, xy_max: float) -> np.ndarray:
     """Metres -> integer bins (truncation toward zero, as the reference's int cast)."""
     v = np.asarray(values, dtype=np.float64)
     if np.any(np.abs(v) > xy_max):
@@ -18,10 +18,11 @@ def tokenize(values: np.ndarray, token_nums: int = 1200, xy_max: float = 12.0) -
     return np.trunc((v + xy_max) / (2 * xy_max) * (token_nums - 1)).astype(np.int32)
 
 
-def detokenize(tokens: np.ndarray, token_nums: int = 1200, xy_max: float = 12.0) -> np.ndarray:
-    """Integer bins -> metres (float32)."""
-    t = np.asarray(tokens, dtype=np.float64)
-    return (t / (token_nums - 1) * 2 * xy_max - xy_max).astype(np.float32)
+def detokenize(tokens, token_nums: int, xy_max: float):
+    """Integer bins -> metres, float32: t · 2·xy_max / (N − 1) − xy_max. The project's one
+    de-tokenisation: a numpy array gives numpy, a jax array (also under jit) gives jax."""
+    t = tokens if hasattr(tokens, "astype") else np.asarray(tokens)
+    return t.astype(np.float32) * np.float32(2.0 * xy_max / (token_nums - 1)) - np.float32(xy_max)
 
 
 # The reference's loader reads a task only when its yaw change lies strictly inside this range
@@ -65,7 +66,7 @@ def progress(xy: np.ndarray, frames: np.ndarray, yaw_change_deg: float) -> np.nd
     return -p if task_direction(yaw_change_deg) == "left" else p
 
 
-def make_sequence(points: np.ndarray, num_valid: int, *, token_nums: int = 1200, xy_max: float = 12.0,
+def make_sequence(points: np.ndarray, num_valid: int, *, token_nums: int, xy_max: float,
                   item_number: int = 2, progress_values: np.ndarray | None = None) -> np.ndarray:
     """Build the token sequence of one trajectory.
 
@@ -89,7 +90,7 @@ def make_sequence(points: np.ndarray, num_valid: int, *, token_nums: int = 1200,
     return seq
 
 
-def sequence_to_points(seq: np.ndarray, *, token_nums: int = 1200, xy_max: float = 12.0,
+def sequence_to_points(seq: np.ndarray, *, token_nums: int, xy_max: float,
                        item_number: int = 2) -> tuple[np.ndarray, int]:
     """Decode a token sequence (with or without a leading BOS) to (points (k, 2), k).
 

@@ -49,16 +49,22 @@ def test_intrinsics_and_veh2cam():
 def test_tokenize_truncates():
     v = np.array([-12.0, 0.0, 0.01, -0.01, 11.999, 12.0])
     want = [int(((x + 12) / 24) * 1199) for x in v]
-    np.testing.assert_array_equal(tokens.tokenize(v), want)
-    np.testing.assert_allclose(tokens.detokenize(tokens.tokenize(v)), v, atol=24 / 1199)
+    np.testing.assert_array_equal(tokens.tokenize(v, 1200, 12.0), want)
+    back = tokens.detokenize(tokens.tokenize(v, 1200, 12.0), 1200, 12.0)
+    assert back.dtype == np.float32
+    np.testing.assert_allclose(back, v, atol=24 / 1199)
+    # the same formula on a jax array (the model's de-tokenisation) gives the same metres
+    import jax.numpy as jnp
+    on_device = tokens.detokenize(jnp.asarray(tokens.tokenize(v, 1200, 12.0)), 1200, 12.0)
+    np.testing.assert_array_equal(np.asarray(on_device), back)
     with pytest.raises(ValueError, match="outside"):
-        tokens.tokenize(np.array([12.5]))
+        tokens.tokenize(np.array([12.5]), 1200, 12.0)
 
 
 def test_sequence_layout_and_decode():
     pts = np.array([[1.0, -2.0], [3.0, 4.0]] + [[3.0, 4.0]] * 28)
-    seq = tokens.make_sequence(pts, 2)
+    seq = tokens.make_sequence(pts, 2, token_nums=1200, xy_max=12.0)
     assert seq.shape == (63,) and seq[0] == 1200 and seq[5] == 1201 and (seq[6:] == 1202).all()
-    got, n = tokens.sequence_to_points(seq)
+    got, n = tokens.sequence_to_points(seq, token_nums=1200, xy_max=12.0)
     assert n == 2
     np.testing.assert_allclose(got, pts[:2], atol=0.021)

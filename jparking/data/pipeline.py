@@ -12,7 +12,8 @@ MapDataset.source(samples)
 ```
 
 Every batch is a dict of numpy arrays with fixed shapes:
-images (b, 4, H, W, 3) uint8 RGB (the model normalises them on the device), intrinsics (b, 4, 3, 3), extrinsics (b, 4, 4, 4), target (b, 2),
+images (b, 4, H, W, 3) uint8 RGB (the model normalises them on the device), intrinsics (b, 4, 3, 3),
+extrinsics (b, 4, 4, 4), target (b, 2),
 tokens (b, T) int32, points (b, P, 2) float32, num_points (b,) int32, index (b,) int32 (the
 sample's position in its split), target_yaw (b,) float32 (the parked heading in the ego frame);
 and bev_gt (b, X, Y) int32 (the frame's true BEV labels) when the samples were read with a BEV grid.

@@ -23,12 +23,10 @@ from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 from typing import Sequence
 
-import numpy as np
 
-from jparking.models.parking_model import model_target
 from jparking.config import Config
 from jparking.eval.closed_loop import ABLATIONS, EpisodeResult, EpisodeSpec, make_episodes, run_episodes
-from jparking.eval.metrics import mean_metrics, open_loop_metrics
+from jparking.eval.open_loop import greedy_open_loop
 from jparking.eval.planners import PLANNERS, ModelPlanner, make_planner
 from jparking.eval.report import build_report, write_report
 
@@ -106,20 +104,17 @@ def open_loop_evaluation(cfg: Config, planner: ModelPlanner, data_dir: str | Pat
                          max_samples: int = 0) -> dict:
     """Mean L2 / Hausdorff / Fourier (docs/metrics.md) of the model's de-tokenized points against the
     ground truth over the validation split of `data_dir` (the first `max_samples`; 0 = all)."""
-    from jparking.data.pipeline import eval_batches
     from jparking.data.reader import scan_split
 
     samples, _ = scan_split(data_dir, cfg.data.val_split, cfg.data)
     if max_samples:
         samples = samples[:max_samples]
-    rows = {"l2": [], "hausdorff": [], "fourier": []}
-    for batch in eval_batches(samples, cfg.data, batch_size):
-        target = np.asarray(model_target(cfg, batch))
-        res = planner.plan_arrays(batch["images"], target, batch["intrinsics"], batch["extrinsics"])
-        m = open_loop_metrics(res["raw_points"], res["num_valid"], batch["points"], batch["num_points"])
-        for k in rows:
-            rows[k].append(m[k][batch["mask"]])
-    out = mean_metrics({k: np.concatenate(v) for k, v in rows.items()})
+
+    def plan(images, intrinsics, extrinsics, target):
+        res = planner.plan_arrays(images, target, intrinsics, extrinsics)
+        return res["raw_points"], res["num_valid"]
+
+    out = greedy_open_loop(samples, cfg, batch_size, plan)
     out["samples"] = len(samples)
     return out
 

@@ -180,10 +180,11 @@ class ModelPlanner:
         if not observations:
             return []
         images = np.stack([resize_images(o.images, self.cfg.data) for o in observations])
-        target = np.stack([np.asarray(o.target_ego, np.float32) for o in observations])
-        if self.cfg.model.target_shape == "oriented":
-            yaw = np.array([[o.target_yaw_ego] for o in observations], np.float32)
-            target = np.concatenate([target, yaw], axis=1)
+        from jparking.models.parking_model import model_target
+
+        target = model_target(self.cfg, {
+            "target": np.stack([np.asarray(o.target_ego, np.float32) for o in observations]),
+            "target_yaw": np.array([o.target_yaw_ego for o in observations], np.float32)})
         res = self.plan_arrays(images, target)
         plans: list[Plan | None] = []
         for i in range(len(observations)):

@@ -49,6 +49,7 @@ import numpy as np
 from flax import linen as nn
 
 from jparking.config import Config
+from jparking.tokens import detokenize
 from jparking.models.bev_encoder import BevEncoder
 from jparking.models.convs import Conv2d, torch_bn, torch_padding
 from jparking.models.fusion import BevConcat, BevQuery, fuse_plus
@@ -147,9 +148,12 @@ class ParkingModel(nn.Module):
 
 def model_target(cfg: Config, batch: dict[str, jax.Array]) -> jax.Array:
     """The target the network reads: (B, 2) point, or (B, 3) point + parked heading
-    (batch["target_yaw"]) when `model.target_shape` is "oriented"."""
+    (batch["target_yaw"], (B,)) when `model.target_shape` is "oriented" — the one place that
+    says so, for training, validation and the planner (numpy in, numpy out)."""
     if cfg.model.target_shape == "oriented":
-        return jnp.concatenate([batch["target"], batch["target_yaw"][:, None]], axis=-1)
+        xp = np if isinstance(batch["target"], np.ndarray) else jnp
+        return xp.concatenate([batch["target"], xp.asarray(batch["target_yaw"], batch["target"].dtype)[:, None]],
+                              axis=-1)
     return batch["target"]
 
 
@@ -235,8 +239,7 @@ def tokens_to_points(tokens_bt: jax.Array, cfg: Config) -> tuple[jax.Array, jax.
     special = tokens_bt >= d.token_nums
     first = jnp.where(jnp.any(special, axis=1), jnp.argmax(special, axis=1), t)
     num_valid = (first // d.item_number).astype(jnp.int32)
-    vals = tokens_bt.reshape(b, -1, d.item_number)[..., :2].astype(jnp.float32)
-    pts = vals / (d.token_nums - 1) * 2 * d.xy_max - d.xy_max
+    pts = detokenize(tokens_bt.reshape(b, -1, d.item_number)[..., :2], d.token_nums, d.xy_max)
     p = pts.shape[1]
     last = jnp.take_along_axis(pts, jnp.maximum(num_valid - 1, 0)[:, None, None], axis=1)
     last = jnp.where((num_valid > 0)[:, None, None], last, 0.0)

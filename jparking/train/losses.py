@@ -18,6 +18,7 @@ import jax.numpy as jnp
 import optax
 
 from jparking.config import Config
+from jparking.tokens import detokenize
 
 
 def per_sample_loss(cfg: Config, out: dict, batch: dict) -> tuple[jax.Array, jax.Array]:
@@ -72,7 +73,6 @@ def teacher_forced_points(cfg: Config, out: dict, batch: dict):
     pred_tok = jnp.argmax(out["logits"][:, : items * p], axis=-1).reshape(-1, p, items)
     ok = jnp.all((pred_tok < d.bos) & (gt_tok < d.bos), axis=-1)
     num_valid = jnp.sum(jnp.cumprod(ok.astype(jnp.int32), axis=1), axis=1)
-    scale = 2.0 * d.xy_max / (d.token_nums - 1)
-    pred = pred_tok[..., :2].astype(jnp.float32) * scale - d.xy_max
-    gt = gt_tok[..., :2].astype(jnp.float32) * scale - d.xy_max
+    pred = detokenize(pred_tok[..., :2], d.token_nums, d.xy_max)
+    gt = detokenize(gt_tok[..., :2], d.token_nums, d.xy_max)
     return pred, gt, num_valid

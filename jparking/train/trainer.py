@@ -28,9 +28,9 @@ from jparking.config import Config, save_config
 from jparking.data.pipeline import eval_batches, make_iterator, make_spec
 from jparking.data.reader import scan_split
 from jparking.eval.bev_seg import plot_bev_seg
+from jparking.eval.open_loop import greedy_open_loop
 from jparking.eval.metrics import BEV_CLASSES, bev_confusion, bev_seg_metrics, mean_metrics, open_loop_metrics
 from jparking.models import ParkingModel, init_variables, make_plan_fn
-from jparking.models.parking_model import model_target
 from jparking.sim.bev_map import BevGrid
 from jparking.train import losses
 from jparking.train.checkpoint import RunCheckpoints
@@ -343,11 +343,11 @@ def train_and_evaluate(cfg: Config, workdir: str | Path, data_dir: str | None = 
             ckpts.save_best(step, state.variables, state.train_part(), meta, val_loss)
         watchdog.progress(f"{'best' if val_loss is not None else 'latest'} checkpoint {step} started")
 
-    # ------------------------------------------------------------------ evaluation
+    # ------------------------------------------------------------------ validation
     # Validation samples drawn in bev_seg.png (spread over the split), with the BEV head.
     pictured = set(np.linspace(0, len(val_samples) - 1, min(4, len(val_samples))).astype(int).tolist())
 
-    def evaluate(variables) -> dict:
+    def validate(variables) -> dict:
         if not val_samples:
             return {}
         test_delay()
@@ -380,19 +380,16 @@ def train_and_evaluate(cfg: Config, workdir: str | Path, data_dir: str | None = 
                              titles=[val_samples[i].name.split("/")[-1] for i, _, _ in shown])
         out.update({f"tf_{k}": v for k, v in mean_metrics({k: np.concatenate(v) for k, v in per.items()}).items()})
         n = len(val_samples) if cfg.train.val_greedy_samples == 0 else min(cfg.train.val_greedy_samples, len(val_samples))
-        per = {"l2": [], "hausdorff": [], "fourier": []}
-        for batch in eval_batches(val_samples[:n], cfg.data, cfg.train.batch_size):
-            mask = batch["mask"]
-            inputs = {k: batch[k] for k in ("images", "intrinsics", "extrinsics")}
-            inputs["target"] = np.asarray(model_target(cfg, batch))
-            g = to_global(local_rows(inputs))
+
+        def plan(images, intrinsics, extrinsics, target):  # every process decodes its rows
+            g = to_global(local_rows({"images": images, "intrinsics": intrinsics, "extrinsics": extrinsics,
+                                      "target": target}))
             res = jax.device_get(greedy(variables, g["images"], g["intrinsics"], g["extrinsics"], g["target"]))
-            m = open_loop_metrics(np.asarray(res.raw_points)[mask], np.asarray(res.num_valid)[mask],
-                                  batch["points"][mask], batch["num_points"][mask])
-            for k in per:
-                per[k].append(m[k])
-            watchdog.progress("a greedy validation batch")
-        out.update({f"greedy_{k}": v for k, v in mean_metrics({k: np.concatenate(v) for k, v in per.items()}).items()})
+            return res.raw_points, res.num_valid
+
+        greedy_scores = greedy_open_loop(val_samples[:n], cfg, cfg.train.batch_size, plan,
+                                         on_batch=lambda: watchdog.progress("a greedy validation batch"))
+        out.update({f"greedy_{k}": v for k, v in greedy_scores.items()})
         return out
 
     # ------------------------------------------------------------------ loop
@@ -453,7 +450,7 @@ def train_and_evaluate(cfg: Config, workdir: str | Path, data_dir: str | None = 
                 if epoch_end:
                     epoch = step // spec.steps_per_epoch
                     if epoch % cfg.train.val_every_epochs == 0 or step == spec.total_steps:
-                        val = evaluate(state.variables)
+                        val = validate(state.variables)
                         watchdog.progress(f"validation at step {step}")
                         if val:
                             writer.write(step, "val", val)
