@@ -701,6 +701,7 @@ def write_run(out_dir: str | Path, cfg: Config, variables: Mapping[str, Any]) ->
 
     from jparking.train.checkpoint import RunCheckpoints
     from jparking.train.optim import make_optimizer
+    from jparking.train.state import initial_state
 
     out = Path(out_dir)
     if (out / "checkpoints").exists() and any((out / "checkpoints").iterdir()):
@@ -709,14 +710,11 @@ def write_run(out_dir: str | Path, cfg: Config, variables: Mapping[str, Any]) ->
     save_config(cfg, out / "config.yaml")
     variables = jax.tree.map(jnp.asarray, {"params": variables["params"],
                                            "batch_stats": variables.get("batch_stats", {})})
-    # the trainer's own initial train state: Adam moments at zero, the seed's loop key
-    _, loop_rng = jax.random.split(jax.random.PRNGKey(cfg.train.seed))
-    train = {"opt_state": make_optimizer(cfg.train, 1).init(variables["params"]),
-             "step": jnp.zeros((), jnp.int32), "rng": loop_rng}
+    state = initial_state(cfg, make_optimizer(cfg.train, 1), variables)  # the trainer's own step 0
     meta = {"step": 0, "epoch": 0, "data_state": None, "val_loss": None}
     ckpts = RunCheckpoints(out, cfg.train.keep_best)
     try:
-        ckpts.save_latest(0, variables, train, meta)
+        ckpts.save_latest(0, state.variables, state.train_part(), meta)
         ckpts.wait()
     finally:
         ckpts.close()

@@ -20,7 +20,6 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import optax
-from flax import struct
 from jax.sharding import Mesh, NamedSharding, PartitionSpec as P
 from tqdm import tqdm
 
@@ -30,12 +29,13 @@ from jparking.data.reader import scan_split
 from jparking.eval.bev_seg import plot_bev_seg
 from jparking.eval.open_loop import greedy_open_loop
 from jparking.eval.metrics import BEV_CLASSES, bev_confusion, bev_seg_metrics, mean_metrics, open_loop_metrics
-from jparking.models import ParkingModel, init_variables, make_plan_fn
+from jparking.models import ParkingModel, make_plan_fn
 from jparking.sim.bev_map import BevGrid
 from jparking.train import losses
 from jparking.train.checkpoint import RunCheckpoints
 from jparking.train.distributed import PeerLost, Watchdog, is_peer_error, test_delay
 from jparking.train.optim import make_optimizer
+from jparking.train.state import TrainState, initial_state
 
 log = logging.getLogger("jparking.train")
 
@@ -70,22 +70,6 @@ class DeviceFeed:
 
     def get_state(self):
         return self.queue[0][0] if self.queue else self.it.get_state()
-
-
-@struct.dataclass
-class TrainState:
-    step: jax.Array
-    params: dict
-    batch_stats: dict
-    opt_state: optax.OptState
-    rng: jax.Array  # base key; step k uses fold_in(rng, k)
-
-    @property
-    def variables(self):
-        return {"params": self.params, "batch_stats": self.batch_stats}
-
-    def train_part(self):
-        return {"opt_state": self.opt_state, "step": self.step, "rng": self.rng}
 
 
 def make_train_step(cfg: Config, model: ParkingModel, tx: optax.GradientTransformation):
@@ -267,17 +251,9 @@ def train_and_evaluate(cfg: Config, workdir: str | Path, data_dir: str | None = 
     # ------------------------------------------------------------------ model + optimiser
     model = ParkingModel(cfg)
     tx = make_optimizer(cfg.train, spec.steps_per_epoch)
-    rng = jax.random.PRNGKey(cfg.train.seed)
-    init_rng, loop_rng = jax.random.split(rng)
-
-    def init_state():
-        variables = init_variables(cfg, init_rng, batch_size=1)
-        params = variables["params"]
-        return TrainState(step=jnp.zeros((), jnp.int32), params=params,
-                          batch_stats=variables.get("batch_stats", {}), opt_state=tx.init(params), rng=loop_rng)
 
     # ------------------------------------------------------------------ sharding
-    state = jax.jit(init_state, out_shardings=replicated)()
+    state = jax.jit(lambda: initial_state(cfg, tx), out_shardings=replicated)()
 
     def to_global(batch: dict) -> dict:
         return {k: jax.make_array_from_process_local_data(data_sharding, v) for k, v in batch.items()}
@@ -312,9 +288,7 @@ def train_and_evaluate(cfg: Config, workdir: str | Path, data_dir: str | None = 
     restored = ckpts.restore_latest(abstract.variables, abstract.train_part())
     if restored is not None:
         variables, train_part, meta = restored
-        state = TrainState(step=train_part["step"], params=variables["params"],
-                           batch_stats=variables["batch_stats"], opt_state=train_part["opt_state"],
-                           rng=train_part["rng"])
+        state = TrainState.from_parts(variables, train_part)
         data_state = meta["data_state"]
         if main:
             log.info("resumed from %s at step %d (epoch %d)", workdir / "checkpoints/latest",
@@ -322,8 +296,7 @@ def train_and_evaluate(cfg: Config, workdir: str | Path, data_dir: str | None = 
     elif init_from is not None:
         from jparking.train.checkpoint import restore_variables
         variables = restore_variables(init_from, abstract.variables)
-        state = state.replace(params=variables["params"], batch_stats=variables["batch_stats"],
-                              opt_state=jax.jit(tx.init, out_shardings=replicated)(variables["params"]))
+        state = jax.jit(lambda v: initial_state(cfg, tx, v), out_shardings=replicated)(variables)
         if main:
             log.info("initialised from %s", init_from)
 
