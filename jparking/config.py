@@ -63,7 +63,8 @@ class DataConfig:
     item_number: int = 2
     # Token bins over [-xy_max, xy_max] (reference `token_nums`).
     token_nums: int = 1200
-    # Special tokens after the bins: BOS, EOS, PAD (reference `append_token`).
+    # Special tokens after the bins: BOS, EOS, PAD (reference `append_token`). Only 3 is
+    # accepted: the field is kept so that the reference's configs load.
     append_token: int = 3
     # Half-range of the token grid in metres.
     xy_max: float = 12.0
@@ -151,6 +152,7 @@ class ModelConfig:
     # Depth bins (start, stop, step) in metres of the frustum.
     d_bound: tuple[float, float, float] = (0.5, 12.5, 0.25)
     # Stride of the camera feature map w.r.t. the input image (reference `bev_down_sample`).
+    # Only 8 is accepted (the camera head's output stride): kept so the reference's configs load.
     bev_down_sample: int = 8
     # Predict a per-pixel depth distribution (a second camera head) instead of copying the
     # feature to every depth bin.
