@@ -4,7 +4,8 @@ A YAML file in ``configs/`` holds any subset of the sections below (``data``, ``
 ``train``, ``sim``, ``eval``) and is merged over these defaults. The reference's own flat
 ``training_real.yaml`` loads too (see ``REFERENCE_KEYS``). Every value is checked against its
 declared type and range when the dataclass is built, and a bad one stops with a
-``ConfigError`` naming the key, its value and what was expected.
+``ConfigError`` naming the key, its value and what was expected. A key renamed since an
+earlier version (``RENAMED_KEYS``) still loads, with a warning naming its new name.
 
 Usage::
 
@@ -197,8 +198,12 @@ class ModelConfig:
     gru_hidden: int = 3000
     # Compute dtype: "bfloat16" keeps float32 params and float32 softmax/norms.
     dtype: Literal["float32", "bfloat16"] = "float32"
-    # Depthwise convolution form: "auto" picks per backend (shifted sums on CPU).
-    depthwise_impl: Literal["auto", "conv", "shifted"] = "auto"
+    # Kernels of every convolution and BatchNorm (jparking/kernels): "xla", XLA's own
+    # operations (GPU, TPU); "cpu", hand-written backward passes and a shifted-slice depthwise
+    # convolution, several times faster on XLA's CPU backend; "auto", "cpu" on the CPU backend and
+    # "xla" on any other, resolved when a run starts and written resolved into its config.yaml.
+    # Same results to float rounding; the parameters do not depend on it.
+    kernels: Literal["auto", "xla", "cpu"] = "auto"
     # An auxiliary BEV segmentation head (jparking's, not the reference's: off keeps its network
     # and parameter tree): 3x3 conv, BN, ReLU, 1x1 conv on the camera BEV map, predicting each
     # cell's label (free, occupied, target slot) of the simulator's bev_gt maps; trained with
@@ -550,6 +555,16 @@ class Config:
 SECTIONS = {"data": DataConfig, "model": ModelConfig, "train": TrainConfig, "sim": SimConfig,
             "eval": EvalConfig, "dagger": DaggerConfig}
 
+# Keys of earlier versions: (section, old key) -> (new key, old value -> new value). A file or
+# override that sets the old key loads as if it set the new one, with a warning; setting both
+# is an error.
+RENAMED_KEYS: dict[tuple[str, str], tuple[str, dict[Any, Any]]] = {
+    # depthwise_impl chose the depthwise convolution's form alone ("conv": XLA's grouped
+    # convolution, "shifted": the shifted-slice sum); kernels chooses every convolution and
+    # BatchNorm kernel the same way.
+    ("model", "depthwise_impl"): ("kernels", {"auto": "auto", "conv": "xla", "shifted": "cpu"}),
+}
+
 
 # ----------------------------------------------------------------------------------------------
 # The reference's flat training_real.yaml
@@ -684,7 +699,7 @@ def from_dict(raw: dict[str, Any], source: str = "<dict>") -> Config:
         values = raw.get(name) or {}
         if not isinstance(values, dict):
             raise ConfigError(f"{source}: section '{name}' must be a mapping, got {values!r}")
-        built[name] = _build(cls, values, f"{source}: {name}")
+        built[name] = _build(cls, _renamed(name, values, f"{source}: {name}"), f"{source}: {name}")
     try:
         return Config(**built)
     except ConfigError as e:
@@ -740,6 +755,25 @@ def save_config(cfg: Config, path: str | Path) -> None:
 # ----------------------------------------------------------------------------------------------
 # Validation helpers
 # ----------------------------------------------------------------------------------------------
+
+
+def _renamed(section: str, values: dict[str, Any], where: str) -> dict[str, Any]:
+    """`values` of `section` with its renamed keys (`RENAMED_KEYS`) under their new names."""
+    out = dict(values)
+    for (sec, old), (new, mapping) in RENAMED_KEYS.items():
+        if sec != section or old not in out:
+            continue
+        value = out.pop(old)
+        if new in out:
+            raise ConfigError(f"{where}.{old} = {value!r} and {new} = {out[new]!r}: expected {new} "
+                              f"alone ({old} is its old name)")
+        if value not in list(mapping):  # (a list would not hash)
+            raise ConfigError(f"{where}.{old} = {value!r}: expected one of {list(mapping)} "
+                              f"({old} is now {new}: {', '.join(f'{a} -> {b}' for a, b in mapping.items())})")
+        out[new] = mapping[value]
+        log.warning("%s.%s = %s is deprecated: read as %s = %s (set %s instead)", where, old, value, new,
+                    mapping[value], new)
+    return out
 
 
 def _build(cls, values: dict[str, Any], where: str):

@@ -168,6 +168,32 @@ def test_bad_values_name_key(tmp_path, text, match):
         load_config(p)
 
 
+@pytest.mark.parametrize("old,new", [("conv", "xla"), ("shifted", "cpu"), ("auto", "auto")])
+def test_renamed_depthwise_impl_loads_as_kernels(tmp_path, caplog, old, new):
+    p = tmp_path / "c.yaml"
+    p.write_text(f"model: {{depthwise_impl: {old}}}")
+    with caplog.at_level("WARNING", logger="jparking.config"):
+        assert load_config(p).model.kernels == new
+        assert load_config(None, [f"model.depthwise_impl={old}"]).model.kernels == new
+    warned = " ".join(r.getMessage() for r in caplog.records)
+    assert f"model.depthwise_impl = {old} is deprecated: read as kernels = {new}" in warned
+
+
+@pytest.mark.parametrize("text,match", [
+    ("model: {depthwise_impl: grouped}",
+     r"model.depthwise_impl = 'grouped': expected one of \['auto', 'conv', 'shifted'\] \(depthwise_impl is now "
+     r"kernels: auto -> auto, conv -> xla, shifted -> cpu\)"),
+    ("model: {depthwise_impl: conv, kernels: cpu}",
+     r"model.depthwise_impl = 'conv' and kernels = 'cpu': expected kernels alone"),
+    ("model: {kernels: gpu}", r"model.kernels = 'gpu': expected one of \['auto', 'xla', 'cpu'\]"),
+])
+def test_renamed_key_errors(tmp_path, text, match):
+    p = tmp_path / "c.yaml"
+    p.write_text(text)
+    with pytest.raises(ConfigError, match=match):
+        load_config(p)
+
+
 def test_overrides_and_round_trip(tmp_path):
     cfg = load_config("configs/tiny.yaml", ["train.batch_size=2", "model.dtype=bfloat16"])
     assert cfg.train.batch_size == 2 and cfg.model.dtype == "bfloat16"

@@ -12,6 +12,8 @@ Parameter names are torchvision's with numeric indices appended by "_": torch
 `image_res_encoder.layer1.0.conv1.weight` ↔ flax `image_res_encoder/layer1_0/conv1/kernel`,
 `layer2.0.downsample.0` ↔ `layer2_0/downsample_0`, `downsample.1` ↔ `downsample_1`;
 `conv1`, `bn1` of the stem keep their names.
+
+`kernels` ("xla" or "cpu", `jparking.kernels`) is passed to every convolution and BatchNorm.
 """
 
 from __future__ import annotations
@@ -31,16 +33,18 @@ class BasicBlock(nn.Module):
     channels: int
     strides: int = 1
     dtype: Any = jnp.float32
+    kernels: str = "xla"
 
     @nn.compact
     def __call__(self, x: jax.Array, train: bool) -> jax.Array:
-        dt, c = self.dtype, self.channels
-        y = Conv2d(c, 3, self.strides, torch_padding(3), dtype=dt, name="conv1")(x)
-        y = nn.relu(torch_bn(dt, "bn1")(y, train))
-        y = Conv2d(c, 3, 1, torch_padding(3), dtype=dt, name="conv2")(y)
-        y = torch_bn(dt, "bn2")(y, train)
+        dt, kn, c = self.dtype, self.kernels, self.channels
+        y = Conv2d(c, 3, self.strides, torch_padding(3), dtype=dt, kernels=kn, name="conv1")(x)
+        y = nn.relu(torch_bn(dt, kn, "bn1")(y, train))
+        y = Conv2d(c, 3, 1, torch_padding(3), dtype=dt, kernels=kn, name="conv2")(y)
+        y = torch_bn(dt, kn, "bn2")(y, train)
         if self.strides != 1 or x.shape[-1] != c:
-            x = torch_bn(dt, "downsample_1")(Conv2d(c, 1, self.strides, dtype=dt, name="downsample_0")(x), train)
+            shortcut = Conv2d(c, 1, self.strides, dtype=dt, kernels=kn, name="downsample_0")(x)
+            x = torch_bn(dt, kn, "downsample_1")(shortcut, train)
         return nn.relu(y + x.astype(y.dtype))
 
 
@@ -51,16 +55,17 @@ class BevEncoder(nn.Module):
     channels: tuple[int, int, int] = (64, 128, 256)
     blocks_per_layer: int = 2
     dtype: Any = jnp.float32
+    kernels: str = "xla"
 
     @nn.compact
     def __call__(self, bev_bxyc: jax.Array, train: bool) -> jax.Array:
-        dt = self.dtype
+        dt, kn = self.dtype, self.kernels
         x = resize_bilinear(bev_bxyc.astype(dt), (self.size, self.size))
-        x = Conv2d(self.channels[0], 7, 2, torch_padding(7), dtype=dt, name="conv1")(x)
-        x = nn.relu(torch_bn(dt, "bn1")(x, train))
+        x = Conv2d(self.channels[0], 7, 2, torch_padding(7), dtype=dt, kernels=kn, name="conv1")(x)
+        x = nn.relu(torch_bn(dt, kn, "bn1")(x, train))
         x = nn.max_pool(x, (3, 3), strides=(2, 2), padding=((1, 1), (1, 1)))
         for layer, c in enumerate(self.channels, start=1):
             for i in range(self.blocks_per_layer):
                 stride = 2 if (layer > 1 and i == 0) else 1
-                x = BasicBlock(c, stride, dt, name=f"layer{layer}_{i}")(x, train)
+                x = BasicBlock(c, stride, dt, kn, name=f"layer{layer}_{i}")(x, train)
         return x

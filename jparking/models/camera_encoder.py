@@ -13,6 +13,8 @@ Parameter names follow the reference's nn.Sequential indices, with each numeric 
 to the preceding name by "_": torch `cam_encoder.feature_layer_1.0.convs.1.0.weight` ↔ flax
 `cam_encoder/feature_layer_1_0/convs_1_0/kernel`, `feature_layer_1.4` ↔ `feature_layer_1_4`,
 `feature_layer_2.conv.3` ↔ `feature_layer_2/conv_3` (likewise `depth_layer_*`).
+
+`kernels` ("xla" or "cpu", `jparking.kernels`) is passed to every convolution and BatchNorm.
 """
 
 from __future__ import annotations
@@ -34,21 +36,24 @@ class ASPP(nn.Module):
     rates: tuple[int, ...]
     dropout: float
     dtype: Any = jnp.float32
+    kernels: str = "xla"
 
     @nn.compact
     def __call__(self, x_bhwc: jax.Array, train: bool) -> jax.Array:
-        dt, c = self.dtype, self.channels
-        branches = [nn.relu(torch_bn(dt, "convs_0_1")(Conv2d(c, 1, dtype=dt, name="convs_0_0")(x_bhwc), train))]
+        dt, kn, c = self.dtype, self.kernels, self.channels
+        conv = lambda name, k=1, rate=1: Conv2d(c, k, padding=torch_padding(k, rate), dilation=rate, dtype=dt,
+                                                kernels=kn, name=name)
+        branches = [nn.relu(torch_bn(dt, kn, "convs_0_1")(conv("convs_0_0")(x_bhwc), train))]
         for i, rate in enumerate(self.rates, start=1):
-            y = Conv2d(c, 3, padding=torch_padding(3, rate), dilation=rate, dtype=dt, name=f"convs_{i}_0")(x_bhwc)
-            branches.append(nn.relu(torch_bn(dt, f"convs_{i}_1")(y, train)))
+            y = conv(f"convs_{i}_0", 3, rate)(x_bhwc)
+            branches.append(nn.relu(torch_bn(dt, kn, f"convs_{i}_1")(y, train)))
         i = len(self.rates) + 1
         pooled = jnp.mean(x_bhwc.astype(jnp.float32), axis=(1, 2), keepdims=True).astype(dt)
-        pooled = nn.relu(torch_bn(dt, f"convs_{i}_2")(Conv2d(c, 1, dtype=dt, name=f"convs_{i}_1")(pooled), train))
+        pooled = nn.relu(torch_bn(dt, kn, f"convs_{i}_2")(conv(f"convs_{i}_1")(pooled), train))
         # bilinear upsampling of a 1×1 map is a broadcast
         branches.append(jnp.broadcast_to(pooled, x_bhwc.shape[:3] + (c,)))
         y = jnp.concatenate(branches, axis=-1)
-        y = nn.relu(torch_bn(dt, "project_1")(Conv2d(c, 1, dtype=dt, name="project_0")(y), train))
+        y = nn.relu(torch_bn(dt, kn, "project_1")(conv("project_0")(y), train))
         return nn.Dropout(self.dropout, deterministic=not train)(y)
 
 
@@ -59,18 +64,18 @@ class CameraEncoder(nn.Module):
     width_scale: float = 1.0
     depth_scale: float = 1.0
     drop_connect_rate: float = 0.2
-    depthwise_impl: str = "auto"
     out_channels: int = 64
     aspp_channels: int = 64
     aspp_rates: tuple[int, ...] = (12, 24, 36)
     aspp_dropout: float = 0.5
     depth_bins: int = 0  # 0: no depth head
     dtype: Any = jnp.float32
+    kernels: str = "xla"
 
     @nn.compact
     def __call__(self, images_bhwc: jax.Array, train: bool) -> tuple[jax.Array, jax.Array | None]:
         s8, s16 = EfficientNet(self.backbone, self.width_scale, self.depth_scale, self.drop_connect_rate,
-                               self.depthwise_impl, self.dtype, name="backbone")(images_bhwc, train)
+                               self.dtype, self.kernels, name="backbone")(images_bhwc, train)
         feat = self._head("feature_layer", s8, s16, self.out_channels, train)
         depth = None
         if self.depth_bins:
@@ -78,13 +83,13 @@ class CameraEncoder(nn.Module):
         return feat, depth
 
     def _head(self, prefix: str, s8, s16, out: int, train: bool):
-        dt = self.dtype
+        dt, kn = self.dtype, self.kernels
         c16 = s16.shape[-1]
-        x = ASPP(self.aspp_channels, self.aspp_rates, self.aspp_dropout, dt, name=f"{prefix}_1_0")(s16, train)
-        x = Conv2d(self.aspp_channels, 3, padding=torch_padding(3), dtype=dt, name=f"{prefix}_1_1")(x)
-        x = nn.relu(torch_bn(dt, f"{prefix}_1_2")(x, train))
-        x = Conv2d(c16, 1, use_bias=True, dtype=dt, name=f"{prefix}_1_4")(x)
-        return UpsampleConcat(out, dt, name=f"{prefix}_2")(x, s8, train)
+        x = ASPP(self.aspp_channels, self.aspp_rates, self.aspp_dropout, dt, kn, name=f"{prefix}_1_0")(s16, train)
+        x = Conv2d(self.aspp_channels, 3, padding=torch_padding(3), dtype=dt, kernels=kn, name=f"{prefix}_1_1")(x)
+        x = nn.relu(torch_bn(dt, kn, f"{prefix}_1_2")(x, train))
+        x = Conv2d(c16, 1, use_bias=True, dtype=dt, kernels=kn, name=f"{prefix}_1_4")(x)
+        return UpsampleConcat(out, dt, kn, name=f"{prefix}_2")(x, s8, train)
 
 
 class UpsampleConcat(nn.Module):
@@ -92,13 +97,14 @@ class UpsampleConcat(nn.Module):
 
     out_channels: int
     dtype: Any = jnp.float32
+    kernels: str = "xla"
 
     @nn.compact
     def __call__(self, x_bhwc: jax.Array, skip_bhwc: jax.Array, train: bool) -> jax.Array:
-        dt = self.dtype
+        dt, kn = self.dtype, self.kernels
         x = resize_bilinear(x_bhwc, skip_bhwc.shape[1:3])
         x = jnp.concatenate([skip_bhwc.astype(dt), x.astype(dt)], axis=-1)
         for conv, bn in (("conv_0", "conv_1"), ("conv_3", "conv_4")):
-            x = Conv2d(self.out_channels, 3, padding=torch_padding(3), dtype=dt, name=conv)(x)
-            x = nn.relu(torch_bn(dt, bn)(x, train))
+            x = Conv2d(self.out_channels, 3, padding=torch_padding(3), dtype=dt, kernels=kn, name=conv)(x)
+            x = nn.relu(torch_bn(dt, kn, bn)(x, train))
         return x

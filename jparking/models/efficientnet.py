@@ -13,6 +13,8 @@ Drop-connect (training only, rng 'dropout') uses rate·idx/num_blocks over the k
 `backbone_width_scale` / `backbone_depth_scale` multiply the variant's width and depth
 coefficients, giving CPU-sized networks (these cannot load reference weights).
 
+`kernels` ("xla" or "cpu", `jparking.kernels`) is passed to every convolution and BatchNorm.
+
 Parameter names follow the reference (torch `backbone._blocks.N._depthwise_conv.weight` is
 flax `backbone/_blocks_N/_depthwise_conv/kernel`; `_conv_stem`, `_bn0`, `_expand_conv`, `_bn0`,
 `_depthwise_conv`, `_bn1`, `_se_reduce`, `_se_expand`, `_project_conv`, `_bn2` keep their names).
@@ -91,28 +93,27 @@ class MBConvBlock(nn.Module):
 
     spec: BlockSpec
     drop_rate: float = 0.0
-    depthwise_impl: str = "auto"
     dtype: Any = jnp.float32
+    kernels: str = "xla"
 
     @nn.compact
     def __call__(self, x_bhwc: jax.Array, train: bool) -> jax.Array:
-        sp, dt = self.spec, self.dtype
+        sp, dt, kn = self.spec, self.dtype, self.kernels
         mid = sp.in_ch * sp.expand
         x = x_bhwc
         if sp.expand != 1:
-            x = Conv2d(mid, 1, dtype=dt, name="_expand_conv")(x)
-            x = swish(efficientnet_bn(dt, "_bn0")(x, train))
+            x = Conv2d(mid, 1, dtype=dt, kernels=kn, name="_expand_conv")(x)
+            x = swish(efficientnet_bn(dt, kn, "_bn0")(x, train))
         pad = tf_static_padding(sp.nominal_hw, sp.kernel, sp.stride)
-        x = DepthwiseConv2d(sp.kernel, sp.stride, pad, impl=self.depthwise_impl, dtype=dt,
-                            name="_depthwise_conv")(x)
-        x = swish(efficientnet_bn(dt, "_bn1")(x, train))
+        x = DepthwiseConv2d(sp.kernel, sp.stride, pad, dtype=dt, kernels=kn, name="_depthwise_conv")(x)
+        x = swish(efficientnet_bn(dt, kn, "_bn1")(x, train))
         # squeeze-excite on the block input's width × 0.25
         s = jnp.mean(x.astype(jnp.float32), axis=(1, 2), keepdims=True).astype(dt)
-        s = swish(Conv2d(sp.se_ch, 1, use_bias=True, dtype=dt, name="_se_reduce")(s))
-        s = Conv2d(mid, 1, use_bias=True, dtype=dt, name="_se_expand")(s)
+        s = swish(Conv2d(sp.se_ch, 1, use_bias=True, dtype=dt, kernels=kn, name="_se_reduce")(s))
+        s = Conv2d(mid, 1, use_bias=True, dtype=dt, kernels=kn, name="_se_expand")(s)
         x = x * jax.nn.sigmoid(s)
-        x = Conv2d(sp.out_ch, 1, dtype=dt, name="_project_conv")(x)
-        x = efficientnet_bn(dt, "_bn2")(x, train)
+        x = Conv2d(sp.out_ch, 1, dtype=dt, kernels=kn, name="_project_conv")(x)
+        x = efficientnet_bn(dt, kn, "_bn2")(x, train)
         if sp.stride == 1 and sp.in_ch == sp.out_ch:
             if train and self.drop_rate > 0:
                 keep = 1.0 - self.drop_rate
@@ -130,8 +131,8 @@ class EfficientNet(nn.Module):
     width_scale: float = 1.0
     depth_scale: float = 1.0
     drop_connect_rate: float = 0.2
-    depthwise_impl: str = "auto"
     dtype: Any = jnp.float32
+    kernels: str = "xla"
 
     @property
     def specs(self):
@@ -140,13 +141,13 @@ class EfficientNet(nn.Module):
     @nn.compact
     def __call__(self, images_bhwc: jax.Array, train: bool) -> tuple[jax.Array, jax.Array]:
         stem, blocks, s8_last, nominal = self.specs
-        dt = self.dtype
-        x = Conv2d(stem, 3, 2, tf_static_padding(nominal, 3, 2), dtype=dt, name="_conv_stem")(images_bhwc)
-        x = swish(efficientnet_bn(dt, "_bn0")(x, train))
+        dt, kn = self.dtype, self.kernels
+        x = Conv2d(stem, 3, 2, tf_static_padding(nominal, 3, 2), dtype=dt, kernels=kn, name="_conv_stem")(images_bhwc)
+        x = swish(efficientnet_bn(dt, kn, "_bn0")(x, train))
         s8 = None
         for idx, spec in enumerate(blocks):
             rate = self.drop_connect_rate * idx / len(blocks)
-            x = MBConvBlock(spec, rate, self.depthwise_impl, dt, name=f"_blocks_{idx}")(x, train)
+            x = MBConvBlock(spec, rate, dt, kn, name=f"_blocks_{idx}")(x, train)
             if idx == s8_last:
                 s8 = x
         return s8, x

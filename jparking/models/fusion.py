@@ -49,13 +49,14 @@ class BevConcat(nn.Module):
     """Concatenation fusion: [target, camera] → 3×3 conv 2C → C."""
 
     dtype: Any = jnp.float32
+    kernels: str = "xla"  # jparking.kernels
 
     @nn.compact
     def __call__(self, target_bxyc: jax.Array, camera_bxyc: jax.Array, train: bool) -> jax.Array:
         del train
         x = jnp.concatenate([target_bxyc, camera_bxyc], axis=-1)
         return Conv2d(target_bxyc.shape[-1], 3, padding=torch_padding(3), use_bias=True, dtype=self.dtype,
-                      name="conv")(x)
+                      kernels=self.kernels, name="conv")(x)
 
 
 def fuse_plus(target_bxyc: jax.Array, camera_bxyc: jax.Array) -> jax.Array:

@@ -77,6 +77,7 @@ class LiftSplatShoot(nn.Module):
 
     model: ModelConfig
     image_hw: tuple[int, int]
+    kernels: str = "xla"  # jparking.kernels: "xla" or "cpu" (`model.kernels` resolved)
 
     @nn.compact
     def __call__(self, images_bnhw3: jax.Array, intrinsics: jax.Array, extrinsics: jax.Array,
@@ -85,8 +86,8 @@ class LiftSplatShoot(nn.Module):
         dt = jnp.bfloat16 if m.dtype == "bfloat16" else jnp.float32
         b, n, h, w, _ = images_bnhw3.shape
         enc = CameraEncoder(m.backbone, m.backbone_width_scale, m.backbone_depth_scale, m.drop_connect_rate,
-                            m.depthwise_impl, m.bev_channels, m.aspp_channels, m.aspp_rates, m.aspp_dropout,
-                            m.depth_bins if m.use_depth_distribution else 0, dt, name="cam_encoder")
+                            m.bev_channels, m.aspp_channels, m.aspp_rates, m.aspp_dropout,
+                            m.depth_bins if m.use_depth_distribution else 0, dt, self.kernels, name="cam_encoder")
         feat, depth = enc(images_bnhw3.reshape(b * n, h, w, 3), train)
         fh, fw, c = feat.shape[1:]
         frustum = jnp.asarray(make_frustum(self.image_hw, m.bev_down_sample, m.d_bound))

@@ -49,6 +49,7 @@ import numpy as np
 from flax import linen as nn
 
 from jparking.config import Config
+from jparking.kernels import resolve as resolve_kernels
 from jparking.tokens import detokenize
 from jparking.models.bev_encoder import BevEncoder
 from jparking.models.convs import Conv2d, torch_bn, torch_padding
@@ -72,12 +73,14 @@ class BevSegHead(nn.Module):
     hidden: int
     classes: int = 3
     dtype: Any = jnp.float32
+    kernels: str = "xla"  # jparking.kernels
 
     @nn.compact
     def __call__(self, bev_bxyc: jax.Array, train: bool) -> jax.Array:
-        x = Conv2d(self.hidden, 3, 1, torch_padding(3), dtype=self.dtype, name="conv1")(bev_bxyc)
-        x = nn.relu(torch_bn(self.dtype, "bn1")(x, train))
-        return Conv2d(self.classes, 1, use_bias=True, dtype=self.dtype, name="conv2")(x).astype(jnp.float32)
+        dt, kn = self.dtype, self.kernels
+        x = Conv2d(self.hidden, 3, 1, torch_padding(3), dtype=dt, kernels=kn, name="conv1")(bev_bxyc)
+        x = nn.relu(torch_bn(dt, kn, "bn1")(x, train))
+        return Conv2d(self.classes, 1, use_bias=True, dtype=dt, kernels=kn, name="conv2")(x).astype(jnp.float32)
 
 
 def normalise_images(images: jax.Array, data_cfg) -> jax.Array:
@@ -92,25 +95,30 @@ def normalise_images(images: jax.Array, data_cfg) -> jax.Array:
 
 
 class ParkingModel(nn.Module):
-    """ParkingE2E: surround images + target → token logits (or GRU points)."""
+    """ParkingE2E: surround images + target → token logits (or GRU points).
+
+    The convolutions and BatchNorms compute with the kernels of `model.kernels`; a config whose
+    value is still "auto" (one that no run has resolved and written: tests, notebooks) is
+    resolved here, the one place below the config that asks for the backend."""
 
     cfg: Config
 
     def setup(self):
         m, dt = self.cfg.model, compute_dtype(self.cfg)
-        self.lss_bev_model = LiftSplatShoot(m, tuple(self.cfg.data.image_size))
-        self.image_res_encoder = BevEncoder(m.bev_encoder_size, m.bev_encoder_channels, dtype=dt)
-        self.target_res_encoder = BevEncoder(m.bev_encoder_size, m.bev_encoder_channels, dtype=dt)
+        kn = resolve_kernels(m.kernels)
+        self.lss_bev_model = LiftSplatShoot(m, tuple(self.cfg.data.image_size), kn)
+        self.image_res_encoder = BevEncoder(m.bev_encoder_size, m.bev_encoder_channels, dtype=dt, kernels=kn)
+        self.target_res_encoder = BevEncoder(m.bev_encoder_size, m.bev_encoder_channels, dtype=dt, kernels=kn)
         if m.fusion_method == "query":
             self.bev_query = BevQuery(m.query_en_layers, m.query_en_heads, m.query_en_ff, m.query_en_dropout, dt)
         elif m.fusion_method == "concat":
-            self.bev_concat = BevConcat(dt)
+            self.bev_concat = BevConcat(dt, kn)
         if m.decoder_method == "transformer":
             self.trajectory_decoder = TrajectoryDecoder(**decoder_fields(self.cfg))
         else:
             self.trajectory_decoder = GRUDecoder(m.gru_mlp, m.gru_hidden, self.cfg.data.num_points, dt)
         if m.bev_seg_head:
-            self.bev_seg_head = BevSegHead(m.bev_channels, NUM_CLASSES, dt)
+            self.bev_seg_head = BevSegHead(m.bev_channels, NUM_CLASSES, dt, kn)
 
     def encode(self, images, intrinsics, extrinsics, target, train: bool = False) -> jax.Array:
         """Images (B, N, H, W, 3), K (B, N, 3, 3), veh2cam (B, N, 4, 4), target (B, 2) →

@@ -367,12 +367,14 @@ def run_dagger(cfg: Config, workdir: str | Path, rounds: int | None = None, prog
     """Run (or resume) round 0 and `rounds` (default dagger.rounds) DAgger rounds in
     `workdir`; returns the per-round records of metrics.jsonl."""
     from jparking.data.reader import scan_split
+    from jparking.kernels import resolve_config
     from jparking.train.checkpoint import load_for_inference, resolve_checkpoint
     from jparking.train.trainer import ensure_dataset, train_and_evaluate
 
     workdir = Path(workdir)
     workdir.mkdir(parents=True, exist_ok=True)
     rounds = cfg.dagger.rounds if rounds is None else rounds
+    cfg = resolve_config(cfg)  # model.kernels "auto" -> this backend's, as train.py's runs record it
     save_config(cfg, workdir / "config.yaml")
     data_dir = workdir / "data"
     ensure_dataset(cfg, data_dir)

@@ -29,6 +29,7 @@ from jparking.data.reader import scan_split
 from jparking.eval.bev_seg import plot_bev_seg
 from jparking.eval.open_loop import greedy_open_loop
 from jparking.eval.metrics import BEV_CLASSES, bev_confusion, bev_seg_metrics, mean_metrics, open_loop_metrics
+from jparking.kernels import resolve_config
 from jparking.models import ParkingModel, make_plan_fn
 from jparking.sim.bev_map import BevGrid
 from jparking.train import losses
@@ -219,6 +220,7 @@ def train_and_evaluate(cfg: Config, workdir: str | Path, data_dir: str | None = 
     workdir.mkdir(parents=True, exist_ok=True)
     main = jax.process_index() == 0
     multi = jax.process_count() > 1
+    cfg = resolve_config(cfg)  # model.kernels "auto" -> this backend's; config.yaml records it
     if main:
         save_config(cfg, workdir / "config.yaml")
     # Bounds every wait for the other processes (distributed.py); a single process has none.

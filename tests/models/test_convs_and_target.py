@@ -1,4 +1,5 @@
-"""Padding rules, depthwise forms, the bilinear resize and the target heat map."""
+"""Padding rules, Conv2d's centre-tap shortcut, the bilinear resize and the target heat map.
+The kernels the layers compute with are tested in tests/kernels/."""
 
 import dataclasses
 
@@ -7,8 +8,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jparking.models.convs import (Conv2d, batch_norm_train, conv2d_tap_grad, depthwise_shifted,
-                                   pointwise_conv, resize_bilinear, tf_static_padding, torch_padding)
+from jparking.models.convs import Conv2d, resize_bilinear, tf_static_padding, torch_padding
 from jparking.models.efficientnet import block_specs
 from jparking.models.target import target_heatmap
 
@@ -33,75 +33,16 @@ def test_torch_padding_is_symmetric():
     assert torch_padding(3, 12) == ((12, 12), (12, 12))
 
 
-@pytest.mark.parametrize("k,s,pad", [(3, 1, ((1, 1), (1, 1))), (5, 2, ((2, 2), (2, 2))), (3, 2, ((0, 1), (0, 1))),
-                                     (5, 2, ((1, 2), (1, 2)))])
-def test_depthwise_shifted_equals_grouped_conv(k, s, pad):
-    rng = np.random.default_rng(0)
-    x = jnp.asarray(rng.normal(size=(2, 12, 12, 5)), jnp.float32)
-    w = jnp.asarray(rng.normal(size=(k, k, 1, 5)), jnp.float32)
-    ref = jax.lax.conv_general_dilated(x, w, (s, s), pad, dimension_numbers=("NHWC", "HWIO", "NHWC"),
-                                       feature_group_count=5, precision="highest")
-    np.testing.assert_allclose(depthwise_shifted(x, w[:, :, 0], s, pad), ref, atol=1e-4)
-
-
-@pytest.mark.parametrize("shape,k,s,pad", [((2, 12, 12, 5), 3, 1, ((1, 1), (1, 1))),
-                                           ((1, 37, 21, 3), 5, 2, ((2, 2), (2, 2))),  # 19 output rows: 2 blocks
-                                           ((2, 34, 34, 4), 3, 2, ((0, 1), (0, 1))),  # TF-same, asymmetric
-                                           ((1, 20, 18, 3), 5, 2, ((1, 2), (1, 2))),
-                                           ((1, 40, 9, 2), 3, 1, ((1, 1), (1, 1)))])  # 40 rows: 3 blocks, padded
-def test_depthwise_shifted_gradient_equals_grouped_conv_gradient(shape, k, s, pad):
-    """The hand-written backward (phase-split input gradient, row-block weight gradient) against
-    autodiff of XLA's grouped convolution, on odd sizes that exercise every edge case."""
-    rng = np.random.default_rng(1)
-    x = jnp.asarray(rng.normal(size=shape), jnp.float32)
-    w = jnp.asarray(rng.normal(size=(k, k, shape[-1])), jnp.float32)
-    y_shape = jax.eval_shape(lambda a, b: depthwise_shifted(a, b, s, pad), x, w).shape
-    cot = jnp.asarray(rng.normal(size=y_shape), jnp.float32)
-
-    def grouped(a, b):
-        return jax.lax.conv_general_dilated(a, b[:, :, None], (s, s), pad, dimension_numbers=("NHWC", "HWIO", "NHWC"),
-                                            feature_group_count=shape[-1], precision="highest")
-
-    _, vjp_ref = jax.vjp(grouped, x, w)
-    _, vjp = jax.vjp(lambda a, b: depthwise_shifted(a, b, s, pad), x, w)
-    for got, want in zip(jax.jit(vjp)(cot), vjp_ref(cot)):
-        np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-4)
-
-
-@pytest.mark.parametrize("shape,k,s,pad,d", [((2, 13, 11, 3), 3, 2, ((1, 1), (1, 1)), 1),
-                                             ((1, 20, 18, 4), 7, 2, ((3, 3), (3, 3)), 1),  # the BEV encoders' conv1
-                                             ((2, 16, 16, 3), 3, 2, ((0, 1), (0, 1)), 1),  # TF-same stem
-                                             ((1, 9, 12, 2), 5, 3, ((2, 2), (2, 2)), 1),
-                                             ((2, 10, 9, 3), 3, 1, ((1, 1), (1, 1)), 1),  # ResNet / head 3×3
-                                             ((1, 12, 11, 2), 3, 1, ((4, 4), (4, 4)), 4)])  # ASPP (dilated)
-def test_conv_tap_gradient_equals_xla_gradient(shape, k, s, pad, d):
-    """The convolution's hand-written backward (per-tap kernel gradient; phase-split input
-    gradient when strided) against autodiff of XLA's convolution."""
-    rng = np.random.default_rng(2)
-    x = jnp.asarray(rng.normal(size=shape), jnp.float32)
-    w = jnp.asarray(rng.normal(size=(k, k, shape[-1], 5)), jnp.float32)
-
-    def xla(a, b):
-        return jax.lax.conv_general_dilated(a, b, (s, s), pad, rhs_dilation=(d, d),
-                                            dimension_numbers=("NHWC", "HWIO", "NHWC"), precision="highest")
-
-    y, vjp_ref = jax.vjp(xla, x, w)
-    cot = jnp.asarray(rng.normal(size=y.shape), jnp.float32)
-    _, vjp = jax.vjp(lambda a, b: conv2d_tap_grad(a, b, s, pad, d), x, w)
-    np.testing.assert_allclose(conv2d_tap_grad(x, w, s, pad, d), y, rtol=1e-5, atol=1e-4)
-    for got, want in zip(jax.jit(vjp)(cot), vjp_ref(cot)):
-        np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-4)
-
-
+@pytest.mark.parametrize("kernels", ["xla", "cpu"])
 @pytest.mark.parametrize("hw,rate", [((16, 16), 24), ((16, 12), 16), ((16, 16), 12), ((5, 7), 6)])
-def test_dilated_conv_equals_xla_when_only_the_centre_tap_sees_input(hw, rate):
+def test_dilated_conv_equals_xla_when_only_the_centre_tap_sees_input(hw, rate, kernels):
     """Conv2d takes a dilated 3×3 conv whose off-centre taps read only padding (rate ≥ the map's
     size: the ASPP's rates 24 and 36 on a 16×16 map) as a 1×1 conv with the centre tap. Values
     and gradients, the off-centre taps' exact zeros included, against XLA's dilated
     convolution; rate 12 on 16×16 (partly inside) takes the general path, also checked."""
     rng = np.random.default_rng(5)
     x = jnp.asarray(rng.normal(size=(2, *hw, 3)), jnp.float32)
-    conv = Conv2d(4, 3, padding=torch_padding(3, rate), dilation=rate)
+    conv = Conv2d(4, 3, padding=torch_padding(3, rate), dilation=rate, kernels=kernels)
     params = conv.init(jax.random.PRNGKey(0), x)
 
     def xla(a, w):
@@ -121,42 +62,6 @@ def test_dilated_conv_equals_xla_when_only_the_centre_tap_sees_input(hw, rate):
         off_centre = np.ones((3, 3), bool)
         off_centre[1, 1] = False
         assert np.all(np.asarray(gw)[off_centre] == 0)
-
-
-def test_pointwise_conv_gradient_equals_autodiff():
-    """The 1×1 convolution's hand-written backward against autodiff of the same einsum."""
-    rng = np.random.default_rng(3)
-    x = jnp.asarray(rng.normal(size=(2, 5, 7, 6)), jnp.float32)
-    w = jnp.asarray(rng.normal(size=(6, 4)), jnp.float32)
-    plain = lambda a, b: jnp.einsum("bhwi,io->bhwo", a, b, precision="highest")
-    y, vjp_ref = jax.vjp(plain, x, w)
-    cot = jnp.asarray(rng.normal(size=y.shape), jnp.float32)
-    _, vjp = jax.vjp(pointwise_conv, x, w)
-    np.testing.assert_allclose(pointwise_conv(x, w), y, rtol=1e-5, atol=1e-5)
-    for got, want in zip(jax.jit(vjp)(cot), vjp_ref(cot)):
-        np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-4)
-
-
-def test_batch_norm_train_gradient_equals_autodiff():
-    """Training BatchNorm's hand-written backward against autodiff of the same two-pass formula,
-    with cotangents on y and on the mean and variance outputs."""
-    rng = np.random.default_rng(4)
-    x = jnp.asarray(rng.normal(1.5, 2.0, size=(2, 6, 5, 7)), jnp.float32)
-    scale = jnp.asarray(rng.normal(1.0, 0.3, size=(7,)), jnp.float32)
-    bias = jnp.asarray(rng.normal(size=(7,)), jnp.float32)
-
-    def plain(a, sc, b):
-        mean = jnp.mean(a, (0, 1, 2))
-        var = jnp.mean(jnp.square(a - mean), (0, 1, 2))
-        return (a - mean) * (sc * jax.lax.rsqrt(var + 1e-3)) + b, mean, var
-
-    want, vjp_ref = jax.vjp(plain, x, scale, bias)
-    got, vjp = jax.vjp(lambda a, sc, b: batch_norm_train(a, sc, b, 1e-3), x, scale, bias)
-    for g, w in zip(got, want):
-        np.testing.assert_allclose(g, w, rtol=1e-5, atol=1e-5)
-    cts = tuple(jnp.asarray(rng.normal(size=w.shape), jnp.float32) for w in want)
-    for g, w in zip(jax.jit(vjp)(cts), vjp_ref(cts)):
-        np.testing.assert_allclose(g, w, rtol=1e-4, atol=1e-4)
 
 
 def test_resize_matches_pytorch_bilinear_align_corners_false():

@@ -1,0 +1,71 @@
+"""The convolution and BatchNorm kernels of the layers in `models/convs.py`, chosen by one
+config field, `model.kernels`:
+
+- "xla" (`xla.py`): XLA's own operations (lax convolutions, jnp BatchNorm), differentiated by
+  autodiff. For GPU and TPU, where XLA's kernels are the tuned ones.
+- "cpu" (`cpu.py`): the same functions with hand-written backward passes (and a shifted-slice
+  depthwise convolution) for XLA's CPU backend, where autodiff of XLA's own is several times
+  slower (benchmarks/README.md).
+- "auto": "cpu" on the CPU backend, "xla" on any other. `resolve` turns it into one of the two;
+  a training run does that once, before it writes its config.yaml, so the file records the
+  kernels the run used.
+
+Both sets give the same outputs and gradients to float rounding (tests/kernels/). The layers
+take the resolved name as a module attribute and look their functions up with `kernel_set`;
+nothing below a model's top level asks which backend it runs on.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import TYPE_CHECKING, Callable
+
+import jax
+
+from jparking.kernels import cpu, xla
+
+if TYPE_CHECKING:
+    from jparking.config import Config
+
+
+@dataclasses.dataclass(frozen=True)
+class KernelSet:
+    """The functions a set provides (signatures and shapes: `xla.py`)."""
+
+    pointwise_conv: Callable  # (x (B, H, W, I), w (I, O)) -> (B, H, W, O)
+    conv2d: Callable  # (x NHWC, w HWIO, stride, padding, dilation) -> NHWC
+    depthwise_conv: Callable  # (x (B, H, W, C), w (kh, kw, C), stride, padding) -> (B, H', W', C)
+    batch_norm_train: Callable  # (x float32, scale, bias, epsilon) -> (y, mean, biased variance)
+
+
+KERNEL_SETS: dict[str, KernelSet] = {
+    "xla": KernelSet(xla.pointwise_conv, xla.conv2d, xla.depthwise_conv, xla.batch_norm_train),
+    "cpu": KernelSet(cpu.pointwise_conv, cpu.conv2d, cpu.depthwise_conv, cpu.batch_norm_train),
+}
+
+
+def kernel_set(kernels: str) -> KernelSet:
+    """The functions of a resolved kernels name ("xla" or "cpu")."""
+    if kernels not in KERNEL_SETS:
+        raise ValueError(f"kernels = {kernels!r}: expected one of {list(KERNEL_SETS)} "
+                         "(a config's 'auto' is resolved by jparking.kernels.resolve first)")
+    return KERNEL_SETS[kernels]
+
+
+def resolve(kernels: str) -> str:
+    """"auto" -> "cpu" on the CPU backend and "xla" on any other; "xla" and "cpu" unchanged.
+
+    Asks JAX for its default backend, which initialises it: in a multi-process run call this
+    after `jax.distributed.initialize`."""
+    if kernels == "auto":
+        return "cpu" if jax.default_backend() == "cpu" else "xla"
+    kernel_set(kernels)  # a bad name fails here, with the names it could be
+    return kernels
+
+
+def resolve_config(cfg: Config) -> Config:
+    """`cfg` with `model.kernels` resolved (`resolve`): the config a run writes and trains."""
+    kernels = resolve(cfg.model.kernels)
+    if kernels == cfg.model.kernels:
+        return cfg
+    return cfg.replace(model=dataclasses.replace(cfg.model, kernels=kernels))
