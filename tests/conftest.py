@@ -1,12 +1,10 @@
 """Shared fixtures: datasets in the reference layout written by the tests themselves."""
 
 import os
-import sys
 from pathlib import Path
 
 import pytest
 
-sys.path.insert(0, str(Path(__file__).parent))
 # A persistent XLA compilation cache shared by the test process and the training subprocesses it
 # starts: the same tiny network is compiled once per CI run instead of once per subprocess.
 os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", "/tmp/jparking-test-xla-cache")
@@ -16,7 +14,7 @@ from jparking.hostmem import keep_freed_memory  # noqa: E402
 
 keep_freed_memory()  # as the entry points do: jitted steps reuse their buffers
 
-from _datasets import write_small_dataset  # noqa: E402
+from tests._datasets import write_small_dataset  # noqa: E402
 
 
 @pytest.fixture

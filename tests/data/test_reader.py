@@ -19,7 +19,7 @@ from jparking.data.reader import DatasetError, scan_split
 from jparking.data.pipeline import DecodeSample, eval_batches
 from jparking.sim.bev_map import BevGrid
 
-from _datasets import CAM_H, CAM_W, arc_poses, write_small_dataset, write_task
+from tests._datasets import CAM_H, CAM_W, arc_poses, write_small_dataset, write_task
 
 
 def _euler(roll, yaw, pitch):

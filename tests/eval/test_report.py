@@ -15,7 +15,7 @@ from jparking.eval.closed_loop import EpisodeSpec, make_episodes, run_episodes
 from jparking.eval.planners import ExpertPlanner, StraightLinePlanner
 from jparking.eval.report import build_report, markdown, write_report
 from jparking.sim.scene import generate_scene
-from _datasets import write_small_dataset
+from tests._datasets import write_small_dataset
 
 TINY = "configs/tiny.yaml"
 RATES = ("psr", "nsr", "pvr", "collision_rate", "timeout_rate")

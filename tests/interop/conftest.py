@@ -1,13 +1,8 @@
 """Fixtures of the interop tests."""
 
-import sys
-from pathlib import Path
-
 import pytest
 
-sys.path.insert(0, str(Path(__file__).parent))
-
-from interop_common import jparking_config, oracle  # noqa: E402
+from tests.interop.interop_common import jparking_config, oracle
 
 
 @pytest.fixture(scope="session")

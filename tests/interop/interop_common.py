@@ -1,4 +1,4 @@
-"""Helpers shared by the interop tests (a uniquely named module: several conftest.py exist)."""
+"""Helpers shared by the interop tests."""
 
 from pathlib import Path
 
@@ -24,7 +24,7 @@ def jparking_config(variant: str, image_hw=(256, 256)):
 
 def oracle(variant: str, image_hw=(256, 256), seed: int = 0):
     """The PyTorch reference oracle of `variant` with random weights, in eval mode."""
-    from torch_reference import ParkingModel, RefConfig, randomize_
+    from tests.interop.torch_reference import ParkingModel, RefConfig, randomize_
     return randomize_(ParkingModel(RefConfig(final_dim=tuple(image_hw), **VARIANTS[variant][0])), seed)
 
 

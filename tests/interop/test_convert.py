@@ -7,7 +7,7 @@ import json
 import numpy as np
 import pytest
 
-from interop_common import REFERENCE_DIR, ROOT, VARIANTS, jparking_config
+from tests.interop.interop_common import REFERENCE_DIR, ROOT, VARIANTS, jparking_config
 from jparking.interop.convert import (PREFIX, ConversionError, _bn_modules, from_reference, load_backbone_weights,
                                       reference_layout, to_torch_state_dict, torch_module_path)
 
@@ -48,7 +48,7 @@ def test_oracle_state_dict_is_the_reference_layout():
     """The parity oracle has exactly the reference's keys, in order, with its shapes and totals."""
     pytest.importorskip("torch")
     pytest.importorskip("efficientnet_pytorch")
-    from torch_reference import ParkingModel, RefConfig
+    from tests.interop.torch_reference import ParkingModel, RefConfig
 
     for name in SHAPES:
         model = ParkingModel(RefConfig(**VARIANTS[name][0]))
@@ -188,7 +188,7 @@ def test_cli_lightning_checkpoint_to_run_and_back(tmp_path, b0_oracle_sd, b0_cfg
     key = "trajectory_decoder.tf_decoder.layers.0.self_attn.in_proj_weight"
     np.testing.assert_array_equal(back[PREFIX + key].numpy(), b0_oracle_sd[key].numpy())
     # a strict load into the oracle accepts it
-    from interop_common import oracle
+    from tests.interop.interop_common import oracle
     oracle("b0", (64, 64), seed=5).load_state_dict({k[len(PREFIX):]: v for k, v in back.items()}, strict=True)
 
 
@@ -233,17 +233,23 @@ def _lightning_checkpoint(path, tmp_path, state_dict, **cfg_fields):
     hyper-parameters an instance of `utils.config.Configuration`; afterwards no module
     `utils.config` can be imported."""
     import importlib
+    import importlib.util
     import sys
+    import types
 
     import torch
 
     src = tmp_path / "reference_src"
     (src / "utils").mkdir(parents=True)
-    (src / "utils" / "__init__.py").write_text("")
     (src / "utils" / "config.py").write_text(_CONFIG_MODULE)
-    sys.path.insert(0, str(src))
+    # loaded from its file under the reference's module name, where pickle looks the class up
+    spec = importlib.util.spec_from_file_location("utils.config", src / "utils" / "config.py")
+    module = importlib.util.module_from_spec(spec)
+    sys.modules["utils"], sys.modules["utils.config"] = types.ModuleType("utils"), module
+    sys.modules["utils"].config = module
     try:
-        configuration = importlib.import_module("utils.config").Configuration
+        spec.loader.exec_module(module)
+        configuration = module.Configuration
         params = list(state_dict.values())[:2]
         torch.save({
             "epoch": 39, "global_step": 31200, "pytorch-lightning_version": "1.9.5",
@@ -261,7 +267,6 @@ def _lightning_checkpoint(path, tmp_path, state_dict, **cfg_fields):
             "hyper_parameters": {"cfg": configuration(**cfg_fields)},
         }, str(path))
     finally:
-        sys.path.remove(str(src))
         for name in ("utils.config", "utils"):
             sys.modules.pop(name, None)
     with pytest.raises(ImportError):

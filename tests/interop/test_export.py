@@ -12,7 +12,7 @@ import pytest
 
 pytest.importorskip("flatbuffers")  # jax.export's serialisation needs it
 
-from interop_common import ROOT  # noqa: E402
+from tests.interop.interop_common import ROOT  # noqa: E402
 
 RELOAD = r"""
 import sys
@@ -31,7 +31,7 @@ np.savez(sys.argv[3], **out)
 
 
 def _inputs(cfg, rng):
-    from parity import reference_rig
+    from tests.interop.parity import reference_rig
 
     h, w = cfg.data.image_size
     k, e = reference_rig((h, w))

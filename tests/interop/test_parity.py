@@ -16,8 +16,8 @@ import pytest
 torch = pytest.importorskip("torch")
 pytest.importorskip("efficientnet_pytorch")
 
-from interop_common import jparking_config, oracle  # noqa: E402
-from parity import lattice_rig, random_tokens, reference_rig, rel_err  # noqa: E402
+from tests.interop.interop_common import jparking_config, oracle  # noqa: E402
+from tests.interop.parity import lattice_rig, random_tokens, reference_rig, rel_err  # noqa: E402
 
 TOL = 1e-4
 TARGET = np.array([[-3.03, 1.27]], np.float32)  # clear of heat-map cell borders
@@ -32,7 +32,7 @@ def run_parity(variant: str, image_hw: tuple[int, int], seed: int = 0) -> dict:
     from jparking.models import ParkingModel
     from jparking.models.parking_model import greedy_decode
     from jparking.models.trajectory_decoder import memory_from_fused
-    from torch_reference import calibrate_bn_
+    from tests.interop.torch_reference import calibrate_bn_
 
     torch.manual_seed(seed)
     cfg = jparking_config(variant, image_hw)
@@ -109,7 +109,7 @@ def test_geometry_matches_oracle_on_the_reference_rig():
     import jax.numpy as jnp
 
     from jparking.models.lift_splat import cell_ids, geometry, make_frustum
-    from torch_reference import LssBevModel, RefConfig
+    from tests.interop.torch_reference import LssBevModel, RefConfig
 
     cfg = jparking_config("b0", (256, 256))
     m = cfg.model

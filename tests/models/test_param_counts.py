@@ -10,7 +10,7 @@ import pytest
 ROOT = Path(__file__).resolve().parents[2]
 from jparking.config import load_config
 from jparking.models.summary import param_shapes
-from reference_names import expected_flax_params, load_reference
+from tests.models.reference_names import expected_flax_params, load_reference
 
 VARIANTS = {
     "b4": [],

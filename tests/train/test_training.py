@@ -20,7 +20,7 @@ from jparking.config import load_config
 from jparking.train.checkpoint import load_for_inference
 from jparking.train.optim import make_schedule
 
-from _datasets import write_small_dataset
+from tests._datasets import write_small_dataset
 
 REPO = Path(__file__).resolve().parents[2]
 TINY = str(REPO / "configs" / "tiny.yaml")
