@@ -1,6 +1,6 @@
 """Closed-loop throughput: episodes per minute with the expert and with the tiny model.
 
-    python benchmarks/bench_closed_loop.py [--episodes 12] [--workers 1 2] [--planners expert model]
+    python -m benchmarks.bench_closed_loop [--episodes 12] [--workers 1 2] [--planners expert model]
                                            [--config configs/tiny.yaml] [--out results.json]
 
 The model is the tiny config's network with random weights (its plans do not park, so its
@@ -20,9 +20,7 @@ import tempfile
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from jparking.config import load_config  # noqa: E402
+from jparking.config import load_config
 
 
 def main(argv=None) -> int:

@@ -1,7 +1,7 @@
 """Model benchmarks, JSON out: plan latency, cached vs uncached decoding, splat vs sort+cumsum.
 
-    python benchmarks/bench_model.py --config configs/parkinge2e.yaml [--repeats 10] [--out bench.json]
-    python benchmarks/bench_model.py --only splat,decode          # skip the (slow to compile) plan
+    python -m benchmarks.bench_model --config configs/parkinge2e.yaml [--repeats 10] [--out bench.json]
+    python -m benchmarks.bench_model --only splat,decode          # skip the (slow to compile) plan
 
 Every figure is the median wall time over `--repeats` runs after one warm-up (compile) run, in
 milliseconds, with random weights. Decoding is forced to all 60 tokens (EOS logit suppressed) so
@@ -24,13 +24,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from jparking import geometry as geo  # noqa: E402
-from jparking.config import load_config  # noqa: E402
-from jparking.models import ParkingModel, greedy_decode, init_variables, make_plan_fn  # noqa: E402
-from jparking.models.lift_splat import splat  # noqa: E402
-from jparking.models.trajectory_decoder import memory_from_fused  # noqa: E402
+from jparking import geometry as geo
+from jparking.config import load_config
+from jparking.models import ParkingModel, greedy_decode, init_variables, make_plan_fn
+from jparking.models.lift_splat import splat
+from jparking.models.trajectory_decoder import memory_from_fused
 
 
 def timed(fn, *args, repeats: int) -> dict:

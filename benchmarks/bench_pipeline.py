@@ -1,6 +1,6 @@
 """Input pipeline throughput: samples/s of decode + resize + normalise + batch.
 
-    python benchmarks/bench_pipeline.py [--out results.json] [--tasks 4] [--frames 40] [--batches 30]
+    python -m benchmarks.bench_pipeline [--out results.json] [--tasks 4] [--frames 40] [--batches 30]
 
 Writes a dataset of 480×270 PNGs (smooth gradients plus noise, so PNG decoding costs what a real
 frame costs) in the reference layout to a temporary folder, then times the grain pipeline at
@@ -11,21 +11,18 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
-
 
 def write_dataset(root: Path, tasks: int, frames: int) -> None:
     import cv2
 
-    from _datasets import arc_poses
     from jparking import geometry
+    from tests._datasets import arc_poses
 
     rng = np.random.default_rng(0)
     yy, xx = np.mgrid[0:270, 0:480]

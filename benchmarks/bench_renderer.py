@@ -1,6 +1,6 @@
 """Surround-view renderer throughput: frames (4 cameras) per second, JSON out.
 
-    python benchmarks/bench_renderer.py [--frames 200] [--size 480 270] [--processes 1 2]
+    python -m benchmarks.bench_renderer [--frames 200] [--size 480 270] [--processes 1 2]
                                         [--generate 0] [--out results.json]
 
 Each process renders `--frames` frames along expert paths of six worlds (A/B/C, ground and
@@ -24,9 +24,7 @@ import tempfile
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-import numpy as np  # noqa: E402
+import numpy as np
 
 WORLDS = [(11, "A", "ground"), (12, "B", "ground"), (13, "C", "ground"),
           (21, "A", "underground"), (22, "B", "underground"), (23, "C", "underground")]

@@ -1,6 +1,6 @@
 """What this machine can do at best under XLA: float32 matmul rate and memory bandwidth.
 
-    python benchmarks/bench_roofline.py [--out FILE]
+    python -m benchmarks.bench_roofline [--out FILE]
 
 The ceilings the speed goals are judged against (benchmarks/README.md): a network of F FLOPs
 cannot run in less than F / matmul rate, and a decode step that streams W bytes of weights
@@ -11,13 +11,12 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 from pathlib import Path
 
 import jax
 import jax.numpy as jnp
 
-from bench_model import timed  # this directory is on sys.path when run as a script
+from benchmarks.bench_model import timed
 
 
 def median_s(fn, *args, repeats: int) -> float:
@@ -60,7 +59,6 @@ def main(argv=None) -> dict:
 
 
 if __name__ == "__main__":
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
     from jparking.hostmem import keep_freed_memory
 
     keep_freed_memory()  # before jax starts its threads: no per-step page faults

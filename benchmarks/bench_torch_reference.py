@@ -1,6 +1,6 @@
 """The PyTorch reference network timed on this machine: the baseline our speed goals are set against.
 
-    python benchmarks/bench_torch_reference.py [--threads 2] [--batch 1] [--steps 3] [--repeats 3] [--out F]
+    python -m benchmarks.bench_torch_reference [--threads 2] [--batch 1] [--steps 3] [--repeats 3] [--out F]
 
 The network is the PyTorch oracle of the parity tests (tests/interop/torch_reference.py: torch
 primitives and efficientnet_pytorch with the reference's module names and shapes, B4 shipped
@@ -19,14 +19,10 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 import time
 from pathlib import Path
 
 import numpy as np
-
-REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO / "tests" / "interop"))  # the oracle lives with the parity tests
 
 
 def median_time(fn, repeats: int) -> float:
@@ -53,8 +49,8 @@ def main(argv=None) -> dict:
 
     import torch
     import torch.nn.functional as F
-    from interop_common import oracle
-    from parity import reference_rig
+    from tests.interop.interop_common import oracle  # the oracle lives with the parity tests
+    from tests.interop.parity import reference_rig
 
     torch.set_num_threads(args.threads)
     torch.manual_seed(0)

@@ -1,7 +1,7 @@
 """Training throughput: samples/s of the jitted train step (forward, backward, Adam update).
 
-    python benchmarks/bench_train.py [--config configs/tiny.yaml] [--batch 16] [--steps 5] [--out r.json]
-    python benchmarks/bench_train.py --config C --batch 1 --steps 6 --against model.dtype=bfloat16
+    python -m benchmarks.bench_train [--config configs/tiny.yaml] [--batch 16] [--steps 5] [--out r.json]
+    python -m benchmarks.bench_train --config C --batch 1 --steps 6 --against model.dtype=bfloat16
 
 Random weights and a synthetic batch with the reference rig's cameras (so the splat spreads
 points as real data does), the batch resident on the device: this is the step the training loop
@@ -19,15 +19,12 @@ from __future__ import annotations
 import argparse
 import json
 import statistics
-import sys
 import time
 from pathlib import Path
 
 import jax
 import jax.numpy as jnp
 import numpy as np
-
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 
 def synthetic_batch(cfg, batch: int, rng: np.random.Generator) -> dict:

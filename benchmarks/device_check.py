@@ -1,8 +1,8 @@
 """The GPU check in one command: training throughput at full size, planning latency
 and the tests, each stage in its own process under a time budget, results as JSON.
 
-    python benchmarks/device_check.py --out DIR [--budget-s 520] [--only train,plan]
-    python benchmarks/device_check.py --out DIR --quick      # tiny sizes: checks the script itself
+    python -m benchmarks.device_check --out DIR [--budget-s 520] [--only train,plan]
+    python -m benchmarks.device_check --out DIR --quick      # tiny sizes: checks the script itself
 
 Stages, in order (a stage gets what is left of the budget, at most its own share):
 - `env`: jax version, backend and devices;
@@ -46,9 +46,9 @@ def stages(quick: bool, out: Path) -> list[tuple[str, list[str], float]]:
     return [
         ("env", [py, "-c", ENV_PROBE, str(out / "env.json")], 0.1),
         # bfloat16 on CPU (quick) is emulated and compiles for minutes: float32 alone there
-        ("train", [py, "benchmarks/bench_train.py", "--config", config, "--batch", batch, "--steps", steps,
+        ("train", [py, "-m", "benchmarks.bench_train", "--config", config, "--batch", batch, "--steps", steps,
                    *([] if quick else ["--against", "model.dtype=bfloat16"]), "--out", str(out / "train.json")], 0.5),
-        ("plan", [py, "benchmarks/bench_model.py", "--config", config, "--only", "plan,decode",
+        ("plan", [py, "-m", "benchmarks.bench_model", "--config", config, "--only", "plan,decode",
                   "--repeats", repeats, "--out", str(out / "plan.json")], 0.25),
         ("tests", [py, "-m", "pytest", "-q", "-x", "-m", "not slow", "-p", "no:cacheprovider", *tests], 1.0),
     ]

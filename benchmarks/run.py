@@ -1,6 +1,6 @@
 """Run every benchmark on the current backend; write JSON and a markdown table.
 
-    python benchmarks/run.py --out results.json [--quick]
+    python -m benchmarks.run --out results.json [--quick]
 
 Each benchmark runs in its own subprocess (a fresh JAX runtime, its own compile) and writes its
 JSON; this script gathers them with the machine, backend, jax version and configs into `--out`
@@ -22,32 +22,31 @@ import tempfile
 import time
 from pathlib import Path
 
-HERE = Path(__file__).resolve().parent
-REPO = HERE.parent
+REPO = Path(__file__).resolve().parents[1]
 
 
 def cases(quick: bool) -> dict[str, list[str]]:
     if quick:
         return {
-            "roofline": ["bench_roofline.py"],
-            "pipeline": ["bench_pipeline.py", "--tasks", "2", "--frames", "40", "--batch", "8", "--batches", "30"],
-            "renderer": ["bench_renderer.py", "--frames", "30", "--processes", "1"],
-            "model_tiny": ["bench_model.py", "--config", "configs/tiny.yaml", "--repeats", "3"],
-            "train_tiny": ["bench_train.py", "--config", "configs/tiny.yaml", "--batch", "16", "--steps", "3"],
-            "closed_loop": ["bench_closed_loop.py", "--episodes", "4", "--workers", "1", "--planners", "expert"],
+            "roofline": ["bench_roofline"],
+            "pipeline": ["bench_pipeline", "--tasks", "2", "--frames", "40", "--batch", "8", "--batches", "30"],
+            "renderer": ["bench_renderer", "--frames", "30", "--processes", "1"],
+            "model_tiny": ["bench_model", "--config", "configs/tiny.yaml", "--repeats", "3"],
+            "train_tiny": ["bench_train", "--config", "configs/tiny.yaml", "--batch", "16", "--steps", "3"],
+            "closed_loop": ["bench_closed_loop", "--episodes", "4", "--workers", "1", "--planners", "expert"],
         }
     return {
-        "roofline": ["bench_roofline.py"],
-        "pipeline": ["bench_pipeline.py"],
-        "renderer": ["bench_renderer.py", "--generate", "4"],
-        "model_b4": ["bench_model.py", "--config", "configs/parkinge2e.yaml"],
-        "train_tiny": ["bench_train.py", "--config", "configs/tiny.yaml", "--batch", "16"],
-        "train_quickstart": ["bench_train.py", "--config", "configs/quickstart.yaml", "--batch", "16"],
-        "train_b4": ["bench_train.py", "--config", "configs/parkinge2e.yaml", "--batch", "1", "--steps", "3"],
-        "closed_loop": ["bench_closed_loop.py", "--episodes", "12", "--workers", "1", "2",
+        "roofline": ["bench_roofline"],
+        "pipeline": ["bench_pipeline"],
+        "renderer": ["bench_renderer", "--generate", "4"],
+        "model_b4": ["bench_model", "--config", "configs/parkinge2e.yaml"],
+        "train_tiny": ["bench_train", "--config", "configs/tiny.yaml", "--batch", "16"],
+        "train_quickstart": ["bench_train", "--config", "configs/quickstart.yaml", "--batch", "16"],
+        "train_b4": ["bench_train", "--config", "configs/parkinge2e.yaml", "--batch", "1", "--steps", "3"],
+        "closed_loop": ["bench_closed_loop", "--episodes", "12", "--workers", "1", "2",
                         "--config", "configs/quickstart.yaml"],
         # the baseline of the B4 goals, on this machine (needs the torch extra)
-        "torch_reference": ["bench_torch_reference.py", "--steps", "3", "--repeats", "3"],
+        "torch_reference": ["bench_torch_reference", "--steps", "3", "--repeats", "3"],
     }
 
 
@@ -58,7 +57,7 @@ def has_torch_extra() -> bool:
 
 def run_case(name: str, argv: list[str], out_dir: Path, timeout: float) -> dict:
     out = out_dir / f"{name}.json"
-    cmd = [sys.executable, str(HERE / argv[0]), *argv[1:], "--out", str(out)]
+    cmd = [sys.executable, "-m", f"benchmarks.{argv[0]}", *argv[1:], "--out", str(out)]
     t0 = time.perf_counter()
     try:
         r = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, timeout=timeout)
@@ -152,7 +151,7 @@ def markdown(report: dict) -> str:
     every = ["", "All figures:", "", "| benchmark | figure | value |", "|---|---|---|"]
     commands = ["", "Commands (configs under configs/, run from the repository root):", ""]
     for name, case in report["benchmarks"].items():
-        commands.append(f"- {name}: `python benchmarks/{case.get('command', '?')}`"
+        commands.append(f"- {name}: `python -m benchmarks.{case.get('command', '?')}`"
                         + (f" ({case['wall_s']:g} s)" if "wall_s" in case else ""))
         if "error" in case:
             err = case["error"].splitlines()[-1][:120] if case["error"] else "?"

@@ -1,17 +1,11 @@
 """benchmarks/bench_train.py's alternation: every variant warms up once, then the runs alternate
 with the order reversed every round, and each timed call is recorded."""
 
-import importlib.util
-from pathlib import Path
-
 import jax
 import jax.numpy as jnp
 import pytest
 
-REPO = Path(__file__).resolve().parents[1]
-spec = importlib.util.spec_from_file_location("bench_train", REPO / "benchmarks" / "bench_train.py")
-bench_train = importlib.util.module_from_spec(spec)
-spec.loader.exec_module(bench_train)
+from benchmarks import bench_train
 
 
 def test_alternate_reverses_the_order_every_round():

@@ -1,16 +1,11 @@
 """benchmarks/device_check.py: the stages run as real subprocesses under the budget, the JSON
 report holds each one's outcome, and a stage past its share is killed and marked so."""
 
-import importlib.util
 import json
-from pathlib import Path
 
 import pytest
 
-REPO = Path(__file__).resolve().parents[1]
-spec = importlib.util.spec_from_file_location("device_check", REPO / "benchmarks" / "device_check.py")
-device_check = importlib.util.module_from_spec(spec)
-spec.loader.exec_module(device_check)
+from benchmarks import device_check
 
 
 def test_env_and_tests_stages_report_to_json(tmp_path):
