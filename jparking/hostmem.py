@@ -16,9 +16,9 @@ batch 16, but B4 steps at batch 4 were 2–14% slower with it (cause not found; 
 the convolution backward passes of benchmarks/README.md item (5)): set
 JPARKING_HOST_MALLOC=default for large CPU batches.
 
-It acts only on glibc (Linux) and only where it is called: the entry points (`train.py`,
-`evaluate.py`, `python -m jparking.quickstart`, our benchmarks, the test session) call it first
-thing, before any thread starts. Set `JPARKING_HOST_MALLOC=default` to leave the allocator alone.
+It acts only on glibc (Linux) and only where it is called: the entry points (`jparking-train`
+or `train.py`, `jparking-evaluate` or `evaluate.py`, `jparking-quickstart`, our benchmarks, the
+test session) call it first thing, before any thread starts. Set `JPARKING_HOST_MALLOC=default` to leave the allocator alone.
 A library user can call it at the top of a script.
 """
 

@@ -3,6 +3,8 @@
     python -m jparking.quickstart [--config configs/quickstart.yaml] [--workdir runs/quickstart]
                                   [--episodes N] [--blind-check sky|blank|none] [--set section.key=value ...]
 
+Installed, `jparking-quickstart [...]` is the same command.
+
 Training is `jparking.train.dagger`: round 0 trains the config on the generated data
 (<workdir>/round_00), and each of the config's `dagger.rounds` rounds drives the policy on
 training-split worlds, has the simulator's expert label the states it visited, and fine-tunes on
@@ -88,8 +90,14 @@ def main(argv=None) -> int:
     return 0
 
 
-if __name__ == "__main__":
+def console_main() -> int:
+    """The command: the host allocator set up before jax starts its threads (no per-step page
+    faults, jparking/hostmem.py), then `main` on the command line."""
     from jparking.hostmem import keep_freed_memory
 
-    keep_freed_memory()  # before jax starts its threads: no per-step page faults
-    sys.exit(main())
+    keep_freed_memory()
+    return main()
+
+
+if __name__ == "__main__":
+    sys.exit(console_main())

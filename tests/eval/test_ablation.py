@@ -6,8 +6,8 @@ import dataclasses
 import numpy as np
 import pytest
 
-import evaluate
 from jparking.config import load_config
+from jparking.eval import cli as evaluate
 from jparking.eval.closed_loop import SKY_PITCH_DEG, EpisodeSpec, run_episodes, sky_camera_config
 from jparking.eval.planners import StraightLinePlanner
 from jparking.geometry import CAMERAS, load_camera_config

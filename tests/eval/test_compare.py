@@ -4,7 +4,7 @@ import json
 
 import pytest
 
-import evaluate
+from jparking.eval import cli as evaluate
 from jparking.eval import compare
 
 TINY = "configs/tiny.yaml"

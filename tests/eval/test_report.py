@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 import yaml
 
-import evaluate
 from jparking.config import load_config
+from jparking.eval import cli as evaluate
 from jparking.eval.closed_loop import EpisodeSpec, make_episodes, run_episodes
 from jparking.eval.planners import ExpertPlanner, StraightLinePlanner
 from jparking.eval.report import build_report, markdown, write_report

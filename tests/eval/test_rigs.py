@@ -5,8 +5,8 @@ import json
 
 import numpy as np
 
-import evaluate
 from jparking.config import load_config
+from jparking.eval import cli as evaluate
 from jparking.eval.closed_loop import EpisodeSpec, run_episodes
 from jparking.eval.planners import StraightLinePlanner
 from jparking.geometry import load_camera_config
