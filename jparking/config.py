@@ -25,10 +25,12 @@ from typing import Any, Literal
 
 import yaml
 
+from jparking.errors import UserError
+
 log = logging.getLogger(__name__)
 
 
-class ConfigError(ValueError):
+class ConfigError(UserError):
     """A configuration key has a value that cannot be used."""
 
 

@@ -12,6 +12,8 @@ from pathlib import Path
 
 import numpy as np
 
+from jparking.errors import UserError
+
 CAMERAS = ("CAM_FRONT", "CAM_LEFT", "CAM_RIGHT", "CAM_REAR")
 CAMERA_FOLDERS = ("rgb_front", "rgb_left", "rgb_right", "rgb_rear")
 # Fields of a camera in camera_config_right_hand.json (metres, degrees, pixels).
@@ -116,38 +118,38 @@ def load_camera_config(path: str | Path | None) -> dict:
     except FileNotFoundError:
         raise FileNotFoundError(f"{path}: camera config not found") from None
     except IsADirectoryError:
-        raise ValueError(f"{path}: is a folder, expected a camera_config_right_hand.json file") from None
+        raise UserError(f"{path}: is a folder, expected a camera_config_right_hand.json file") from None
     except (json.JSONDecodeError, UnicodeDecodeError) as e:
-        raise ValueError(f"{path}: invalid JSON ({e})") from None
+        raise UserError(f"{path}: invalid JSON ({e})") from None
     check_camera_config(cfg, str(path))
     return cfg
 
 
 def check_camera_config(cfg, where: str = "camera config") -> None:
-    """Raise ValueError naming `where`, the camera and the field unless `cfg` is a rig in the
+    """Raise UserError naming `where`, the camera and the field unless `cfg` is a rig in the
     camera_config_right_hand.json format with possible values."""
     if not isinstance(cfg, dict):
-        raise ValueError(f"{where}: expected an object with cameras {list(CAMERAS)}, got {type(cfg).__name__}")
+        raise UserError(f"{where}: expected an object with cameras {list(CAMERAS)}, got {type(cfg).__name__}")
     for cam in CAMERAS:
         if cam not in cfg:
-            raise ValueError(f"{where}: missing camera '{cam}' (expected {list(CAMERAS)})")
+            raise UserError(f"{where}: missing camera '{cam}' (expected {list(CAMERAS)})")
         for part, keys in (("extrinsics", EXTRINSIC_KEYS), ("intrinsics", INTRINSIC_KEYS)):
             block = cfg[cam].get(part) if isinstance(cfg[cam], dict) else None
             if not isinstance(block, dict):
-                raise ValueError(f"{where}: {cam}.{part} missing (expected an object with {list(keys)})")
+                raise UserError(f"{where}: {cam}.{part} missing (expected an object with {list(keys)})")
             missing = [k for k in keys if k not in block]
             if missing:
-                raise ValueError(f"{where}: {cam}.{part} lacks {missing}")
+                raise UserError(f"{where}: {cam}.{part} lacks {missing}")
             for k in keys:
                 v = block[k]
                 if isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v):
-                    raise ValueError(f"{where}: {cam}.{part}.{k} = {v!r}: expected a finite number")
+                    raise UserError(f"{where}: {cam}.{part}.{k} = {v!r}: expected a finite number")
         intr = cfg[cam]["intrinsics"]
         if not 0.0 < intr["fov"] < 180.0:
-            raise ValueError(f"{where}: {cam}.intrinsics.fov = {intr['fov']!r}: expected degrees in (0, 180)")
+            raise UserError(f"{where}: {cam}.intrinsics.fov = {intr['fov']!r}: expected degrees in (0, 180)")
         for k in ("width", "height"):
             if intr[k] < 1 or intr[k] != int(intr[k]):
-                raise ValueError(f"{where}: {cam}.intrinsics.{k} = {intr[k]!r}: expected a positive whole "
+                raise UserError(f"{where}: {cam}.intrinsics.{k} = {intr[k]!r}: expected a positive whole "
                                  "number of pixels")
 
 

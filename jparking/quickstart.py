@@ -26,6 +26,7 @@ import time
 from pathlib import Path
 
 from jparking.config import ConfigError, load_config
+from jparking.errors import UserError
 
 REPO_CONFIG = Path(__file__).resolve().parents[1] / "configs" / "quickstart.yaml"
 
@@ -62,7 +63,7 @@ def main(argv=None) -> int:
     except Interrupted as e:
         print(f"stopped: {e}", file=sys.stderr)
         return 1
-    except (NonFiniteLoss, FileNotFoundError, ValueError) as e:
+    except (NonFiniteLoss, FileNotFoundError, UserError) as e:  # anything else is a bug: its traceback
         print(f"error: {e}", file=sys.stderr)
         return 1
     t_train = time.time() - t0

@@ -1,5 +1,6 @@
 """The commands of an install ([project.scripts] in pyproject.toml) and the scripts at the
-repository root: each resolves to an importable function that answers --help."""
+repository root: each resolves to an importable function that answers --help; a user's mistake
+(jparking.errors.UserError) is a one-line message, any other exception keeps its traceback."""
 
 import importlib
 import subprocess
@@ -35,3 +36,41 @@ def test_root_scripts_are_the_commands(script):
                        cwd=REPO)
     assert r.returncode == 0, r.stderr
     assert "--workdir" in r.stdout
+
+
+def test_evaluate_a_user_error_is_one_line_and_a_bug_keeps_its_traceback(tmp_path, monkeypatch, capsys):
+    from jparking.eval import cli
+
+    assert cli.main(["--out", str(tmp_path)]) == 2  # the model planner without --workdir
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "error: --planner model needs --workdir" in err
+
+    def bug(args):
+        raise ValueError("not the user's doing")
+
+    monkeypatch.setattr(cli, "_main", bug)
+    with pytest.raises(ValueError, match="not the user's doing"):
+        cli.main(["--out", str(tmp_path)])
+
+
+def test_train_a_bug_keeps_its_traceback(tmp_path, monkeypatch):
+    from jparking.train import cli, trainer
+
+    def bug(*args, **kwargs):
+        raise ValueError("not the user's doing")
+
+    monkeypatch.setattr(trainer, "train_and_evaluate", bug)
+    with pytest.raises(ValueError, match="not the user's doing"):
+        cli.main(["--config", str(REPO / "configs" / "tiny.yaml"), "--workdir", str(tmp_path)])
+
+
+def test_train_a_user_error_is_one_line(tmp_path, monkeypatch, capsys):
+    from jparking.errors import UserError
+    from jparking.train import cli, trainer
+
+    def mistake(*args, **kwargs):
+        raise UserError("checkpoint X does not match the config's network")
+
+    monkeypatch.setattr(trainer, "train_and_evaluate", mistake)
+    assert cli.main(["--config", str(REPO / "configs" / "tiny.yaml"), "--workdir", str(tmp_path)]) == 1
+    assert capsys.readouterr().err == "error: checkpoint X does not match the config's network\n"

@@ -30,8 +30,8 @@ import cv2
 import grain
 import numpy as np
 
-from jparking.config import DataConfig
-from jparking.data.reader import Sample
+from jparking.config import ConfigError, DataConfig
+from jparking.data.reader import DatasetError, Sample
 from jparking.data.transforms import resize_images
 from jparking.sim.bev_map import NUM_CLASSES
 
@@ -48,7 +48,7 @@ class DecodeSample(grain.transforms.Map):
         for path in s.image_paths:
             bgr = cv2.imread(path, cv2.IMREAD_COLOR)
             if bgr is None:
-                raise ValueError(f"{path}: cannot decode PNG (sample {s.name})")
+                raise DatasetError(f"{path}: cannot decode PNG (sample {s.name})")
             imgs.append(cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB))
         out = decoded_arrays(s, resize_images(imgs, self.cfg))
         if s.bev_gt_path:
@@ -60,9 +60,9 @@ def read_bev_gt(path: str, name: str) -> np.ndarray:
     """A bev_gt PNG -> (X, Y) int32 labels 0, 1, 2."""
     labels = cv2.imread(path, cv2.IMREAD_UNCHANGED)
     if labels is None or labels.ndim != 2 or labels.dtype != np.uint8:
-        raise ValueError(f"{path}: cannot decode a single-channel 8-bit BEV map (sample {name})")
+        raise DatasetError(f"{path}: cannot decode a single-channel 8-bit BEV map (sample {name})")
     if labels.max(initial=0) >= NUM_CLASSES:
-        raise ValueError(f"{path}: label {int(labels.max())} outside 0..{NUM_CLASSES - 1} (sample {name})")
+        raise DatasetError(f"{path}: label {int(labels.max())} outside 0..{NUM_CLASSES - 1} (sample {name})")
     return labels.astype(np.int32)
 
 
@@ -102,11 +102,11 @@ class PipelineSpec:
 def make_spec(num_samples: int, global_batch: int, epochs: int, process_index: int = 0,
               process_count: int = 1) -> PipelineSpec:
     if global_batch % process_count:
-        raise ValueError(f"train.batch_size = {global_batch}: expected a multiple of the "
+        raise ConfigError(f"train.batch_size = {global_batch}: expected a multiple of the "
                          f"{process_count} JAX processes")
     steps = num_samples // global_batch
     if steps == 0:
-        raise ValueError(f"train.batch_size = {global_batch} is larger than the {num_samples} "
+        raise ConfigError(f"train.batch_size = {global_batch} is larger than the {num_samples} "
                          "training samples; lower it or add data")
     return PipelineSpec(global_batch, steps, epochs, process_index, process_count)
 

@@ -42,6 +42,7 @@ import numpy as np
 
 from jparking import geometry, tokens
 from jparking.config import DataConfig
+from jparking.errors import UserError
 from jparking.sim.bev_map import BevGrid
 
 log = logging.getLogger(__name__)
@@ -51,7 +52,7 @@ _FRAME_RE = re.compile(r"^(\d{4})\.json$")
 _PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 
 
-class DatasetError(ValueError):
+class DatasetError(UserError):
     """The dataset on disk cannot be read as the reference layout."""
 
 

@@ -21,7 +21,8 @@ import argparse
 import sys
 from pathlib import Path
 
-from jparking.config import ConfigError, load_config
+from jparking.config import load_config
+from jparking.errors import UserError
 from jparking.geometry import load_camera_config
 
 DEFAULT_WORLDS = ("configs/quickstart.yaml", "configs/tiny.yaml")
@@ -65,7 +66,7 @@ def main(argv=None) -> int:
     p, args = parse_args(argv)
     try:
         return _main(args)
-    except (FileNotFoundError, ValueError, ConfigError) as e:
+    except (FileNotFoundError, UserError) as e:  # anything else is a bug: its traceback
         print(f"{p.prog}: error: {e}", file=sys.stderr)
         return 2
 
@@ -75,14 +76,14 @@ def _main(args) -> int:
 
     for flag, value in (("--ablate", args.ablate), ("--blind-check", args.blind_check)):
         if value and args.planner != "model":
-            raise ValueError(f"{flag} needs --planner model: the {args.planner} planner does not look at the cameras")
+            raise UserError(f"{flag} needs --planner model: the {args.planner} planner does not look at the cameras")
     if args.ablate and args.blind_check:
-        raise ValueError("--ablate and --blind-check exclude each other: --blind-check already runs the "
+        raise UserError("--ablate and --blind-check exclude each other: --blind-check already runs the "
                          "sighted and the ablated episodes")
     variables, data_dir = None, None
     if args.planner == "model":
         if not args.workdir:
-            raise ValueError("--planner model needs --workdir (a train.py run directory)")
+            raise UserError("--planner model needs --workdir (a train.py run directory)")
         from jparking.train.checkpoint import load_for_inference
         cfg = load_config(args.config, args.set) if args.config else None
         cfg, variables = load_for_inference(args.workdir, args.checkpoint, cfg=cfg, overrides=args.set)
@@ -94,20 +95,20 @@ def _main(args) -> int:
     if args.timeout is not None:
         cfg = cfg.replace(eval=dataclasses.replace(cfg.eval, timeout_s=args.timeout))
     if args.calibration and args.planner != "model":
-        raise ValueError(f"--calibration is what the network is told; the {args.planner} planner has no cameras")
+        raise UserError(f"--calibration is what the network is told; the {args.planner} planner has no cameras")
     for flag, path in (("--camera-config", args.camera_config), ("--calibration", args.calibration)):
         if path:
             try:
                 load_camera_config(path)
-            except (FileNotFoundError, ValueError) as e:
-                raise ValueError(f"argument {flag}: {e}") from None
+            except (FileNotFoundError, UserError) as e:
+                raise UserError(f"argument {flag}: {e}") from None
     if args.camera_config:
         cfg = cfg.replace(sim=dataclasses.replace(cfg.sim, camera_config=str(args.camera_config)))
     if args.calibration:
         cfg = cfg.replace(eval=dataclasses.replace(cfg.eval, calibration=str(args.calibration)))
     out = args.out or (str(Path(args.workdir) / "eval") if args.workdir else None)
     if out is None:
-        raise ValueError("--out is needed without --workdir")
+        raise UserError("--out is needed without --workdir")
     scenes = tuple(s.strip() for s in args.scenes.split(",") if s.strip()) if args.scenes else None
     report = run_evaluation(cfg, args.planner, variables, out, args.episodes, scenes, args.seed,
                             workers=args.workers, open_loop=args.open_loop, data_dir=data_dir,

@@ -30,6 +30,7 @@ from typing import Callable, Sequence
 import numpy as np
 
 from jparking.config import Config
+from jparking.errors import UserError
 from jparking.eval.metrics import EpisodeOutcome, classify_stop
 from jparking.eval.planners import Observation, Plan, Planner
 from jparking.geometry import CAMERAS, load_camera_config, se2_to_ego, wrap_angle
@@ -114,9 +115,9 @@ def make_episodes(cfg: Config, episodes: int | None = None, scenes: Sequence[str
     seed = cfg.eval.seed if seed is None else seed
     bad = [s for s in scenes if s not in ("A", "B", "C")]
     if bad or not scenes:
-        raise ValueError(f"scenes = {list(scenes)}: expected a non-empty subset of A, B, C")
+        raise UserError(f"scenes = {list(scenes)}: expected a non-empty subset of A, B, C")
     if episodes < 1:
-        raise ValueError(f"episodes = {episodes}: expected at least 1")
+        raise UserError(f"episodes = {episodes}: expected at least 1")
     if split not in ("train", "val", "test"):
         raise ValueError(f"split = {split!r}: expected train, val or test")
     return [EpisodeSpec(index=i, scene_type=scenes[i % len(scenes)], seed=seed,

@@ -19,6 +19,7 @@ import sys
 from pathlib import Path
 from typing import Sequence
 
+from jparking.errors import UserError
 from jparking.eval.metrics import OUTCOMES, RATES, paired_difference
 
 RATE_LABELS = {"psr": "PSR", "nsr": "NSR", "pvr": "PVR", "collision_rate": "Collision", "timeout_rate": "Time-out"}
@@ -37,15 +38,15 @@ def _by_key(rows: Sequence[dict], where: str) -> dict[tuple, dict]:
     out = {}
     for i, row in enumerate(rows):
         if not isinstance(row, dict):
-            raise ValueError(f"{where}: episodes[{i}] is not an object")
+            raise UserError(f"{where}: episodes[{i}] is not an object")
         missing = [f for f in EPISODE_FIELDS if f not in row]
         if missing:
-            raise ValueError(f"{where}: episodes[{i}] lacks {missing} (expected {list(EPISODE_FIELDS)})")
+            raise UserError(f"{where}: episodes[{i}] lacks {missing} (expected {list(EPISODE_FIELDS)})")
         if row["outcome"] not in OUTCOMES:
-            raise ValueError(f"{where}: episodes[{i}].outcome = {row['outcome']!r}: expected one of {list(OUTCOMES)}")
+            raise UserError(f"{where}: episodes[{i}].outcome = {row['outcome']!r}: expected one of {list(OUTCOMES)}")
         key = _key(row)
         if key in out:
-            raise ValueError(f"{where}: episode ({_describe(key)}) appears twice")
+            raise UserError(f"{where}: episode ({_describe(key)}) appears twice")
         out[key] = row
     return out
 
@@ -66,7 +67,7 @@ def paired_rates(rows_a: Sequence[dict], rows_b: Sequence[dict], name_a: str = "
         for where, only in ((where_a, only_a), (where_b, only_b)):
             if only:
                 parts.append(f"{len(only)} only in {where} (first: {_describe(only[0])})")
-        raise ValueError(f"{where_a} and {where_b} do not hold the same episodes ({len(a)} and {len(b)} "
+        raise UserError(f"{where_a} and {where_b} do not hold the same episodes ({len(a)} and {len(b)} "
                          f"episodes; {'; '.join(parts)}): a paired comparison needs the same episodes — "
                          "evaluate both with the same --episodes, --scenes and --seed")
     keys = sorted(a)
@@ -125,9 +126,9 @@ def load_report(path: str | Path) -> dict:
     except FileNotFoundError:
         raise FileNotFoundError(f"{path}: report not found (expected an evaluate.py report.json)") from None
     except (json.JSONDecodeError, UnicodeDecodeError) as e:
-        raise ValueError(f"{path}: invalid JSON ({e})") from None
+        raise UserError(f"{path}: invalid JSON ({e})") from None
     if not isinstance(report, dict) or not isinstance(report.get("episodes"), list):
-        raise ValueError(f"{path}: no 'episodes' list (expected an evaluate.py report.json)")
+        raise UserError(f"{path}: no 'episodes' list (expected an evaluate.py report.json)")
     return report
 
 
@@ -158,7 +159,7 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     try:
         cmp = compare_reports(args.a, args.b)
-    except (FileNotFoundError, ValueError) as e:
+    except (FileNotFoundError, UserError) as e:  # anything else is a bug: its traceback
         print(f"compare: error: {e}", file=sys.stderr)
         return 2
     md = compare_markdown(cmp)

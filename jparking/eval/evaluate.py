@@ -25,6 +25,7 @@ from typing import Sequence
 
 
 from jparking.config import Config
+from jparking.errors import UserError
 from jparking.eval.closed_loop import ABLATIONS, EpisodeResult, EpisodeSpec, make_episodes, run_episodes
 from jparking.eval.open_loop import greedy_open_loop
 from jparking.eval.planners import PLANNERS, ModelPlanner, make_planner
@@ -57,11 +58,11 @@ def run_closed_loop(cfg: Config, planner_kind: str, variables, specs: Sequence[E
     """Run `specs` and return their results in the order of `specs`, with frames for the first
     `gif_episodes`."""
     if planner_kind not in PLANNERS:
-        raise ValueError(f"planner = {planner_kind!r}: expected one of {list(PLANNERS)}")
+        raise UserError(f"planner = {planner_kind!r}: expected one of {list(PLANNERS)}")
     if planner_kind == "model" and variables is None:
-        raise ValueError("the model planner needs trained variables (give --workdir)")
+        raise UserError("the model planner needs trained variables (give --workdir)")
     if planner_kind != "model" and any(s.ablation != "none" for s in specs):
-        raise ValueError(f"a camera ablation needs the model planner: the {planner_kind} planner does not "
+        raise UserError(f"a camera ablation needs the model planner: the {planner_kind} planner does not "
                          "look at the cameras")
     chunk = MODEL_CHUNK if planner_kind == "model" else EXPERT_CHUNK
     chunk = max(min(chunk, -(-len(specs) // max(workers, 1))), 1)
@@ -134,12 +135,12 @@ def run_evaluation(cfg: Config, planner_kind: str, variables, out_dir: str | Pat
     blind_check: "blank" or "sky" also runs every episode with that ablation and reports the
     blind figures and the paired difference sighted − blind (needs ablation "none")."""
     if ablation not in ABLATIONS:
-        raise ValueError(f"ablation = {ablation!r}: expected one of {list(ABLATIONS)}")
+        raise UserError(f"ablation = {ablation!r}: expected one of {list(ABLATIONS)}")
     if blind_check is not None:
         if blind_check not in ABLATIONS[1:]:
-            raise ValueError(f"blind check = {blind_check!r}: expected one of {list(ABLATIONS[1:])}")
+            raise UserError(f"blind check = {blind_check!r}: expected one of {list(ABLATIONS[1:])}")
         if ablation != "none":
-            raise ValueError(f"a blind check compares against the sighted planner; it cannot be combined with "
+            raise UserError(f"a blind check compares against the sighted planner; it cannot be combined with "
                              f"ablation {ablation!r}")
     specs = make_episodes(cfg, episodes, scenes, seed, split)
     if ablation != "none":
@@ -154,9 +155,9 @@ def run_evaluation(cfg: Config, planner_kind: str, variables, out_dir: str | Pat
     ol = None
     if open_loop:
         if planner_kind != "model":
-            raise ValueError("--open-loop scores the model's predictions; it needs --planner model")
+            raise UserError("--open-loop scores the model's predictions; it needs --planner model")
         if not data_dir:
-            raise ValueError("--open-loop needs the dataset (data.data_dir or <workdir>/data)")
+            raise UserError("--open-loop needs the dataset (data.data_dir or <workdir>/data)")
         ol = open_loop_evaluation(cfg, ModelPlanner(cfg, variables, MODEL_CHUNK), data_dir)
     info = {"planner": planner_kind, "checkpoint": checkpoint, "seed": specs[0].seed,
             "episodes": len(specs), "scenes": ",".join(sorted({s.scene_type for s in specs})),

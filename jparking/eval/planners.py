@@ -26,6 +26,7 @@ from typing import Any, Protocol, Sequence
 import numpy as np
 
 from jparking.config import Config, SimConfig
+from jparking.errors import UserError
 from jparking.geometry import camera_matrices, load_camera_config, wrap_angle
 
 
@@ -222,8 +223,8 @@ def make_planner(kind: str, cfg: Config, variables=None, batch_size: int = 1) ->
     """Build a planner by name: "model" (needs `variables`) or "expert"."""
     if kind == "model":
         if variables is None:
-            raise ValueError("--planner model needs trained variables (give --workdir)")
+            raise UserError("--planner model needs trained variables (give --workdir)")
         return ModelPlanner(cfg, variables, batch_size)
     if kind == "expert":
         return ExpertPlanner(cfg.sim)
-    raise ValueError(f"planner = {kind!r}: expected one of {list(PLANNERS)}")
+    raise UserError(f"planner = {kind!r}: expected one of {list(PLANNERS)}")

@@ -44,7 +44,8 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from jparking.config import Config, ConfigError, load_config, save_config
+from jparking.config import Config, load_config, save_config
+from jparking.errors import UserError
 
 
 PREFIX = "parking_model."
@@ -58,7 +59,7 @@ _INDEXED = re.compile(r"^(.+?)((?:_\d+)+)$")
 _LAYER4 = re.compile(r"^(image|target)_res_encoder\.layer4\.")
 
 
-class ConversionError(ValueError):
+class ConversionError(UserError):
     """A state dict that cannot be converted for this config (the message says why)."""
 
 
@@ -779,7 +780,7 @@ def main(argv=None) -> int:
         print(report.summary())
         out = write_run(args.out, cfg, variables)
         print(f"wrote {out / 'config.yaml'} and {out / 'checkpoints/latest/0'}")
-    except (ConversionError, ConfigError, FileNotFoundError, ValueError) as e:
+    except (FileNotFoundError, UserError) as e:  # ConversionError, ConfigError; anything else is a bug
         print(f"error: {e}", file=sys.stderr)
         return 2
     return 0

@@ -28,7 +28,8 @@ import sys
 from pathlib import Path
 from typing import Any, Sequence
 
-from jparking.config import Config, ConfigError
+from jparking.config import Config
+from jparking.errors import UserError
 
 OUTPUTS = ("tokens", "raw_points", "num_valid", "points", "headings")
 
@@ -108,7 +109,7 @@ def main(argv=None) -> int:
         cfg, variables = load_for_inference(args.workdir, args.checkpoint)
         platforms = [p.strip() for p in args.platforms.split(",") if p.strip()] if args.platforms else None
         exported = export_planner(cfg, variables, args.batch, platforms)
-    except (FileNotFoundError, ValueError, ConfigError) as e:
+    except (FileNotFoundError, UserError) as e:  # anything else is a bug: its traceback
         print(f"error: {e}", file=sys.stderr)
         return 2
     out = Path(args.out)

@@ -54,6 +54,7 @@ import numpy as np
 from jparking import geometry, tokens
 from jparking.geometry import wrap_angle
 from jparking.config import ModelConfig, SimConfig
+from jparking.errors import UserError
 from jparking.sim import expert, rig
 from jparking.sim.bev_map import LABELS, BevGrid, bev_ground_truth
 from jparking.sim.renderer import Renderer
@@ -474,7 +475,7 @@ def main(argv=None) -> int:
                                  bev_grid=bev_grid, shard=args.shard)
     except FileExistsError as e:
         p.error(f"argument --out: {e}")
-    except (FileNotFoundError, ValueError) as e:  # a rig file of sim.rig_files / sim.camera_config
+    except (FileNotFoundError, UserError) as e:  # a rig file of sim.rig_files / sim.camera_config
         p.error(f"argument --config: {e}")
     where = f" (shard {args.shard[0]}/{args.shard[1]})" if args.shard else ""
     print(f"wrote {len(tasks)} tasks under {args.out}{where}")

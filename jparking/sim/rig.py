@@ -29,6 +29,7 @@ import numpy as np
 
 from jparking import geometry
 from jparking.config import SimConfig
+from jparking.errors import UserError
 
 # Random stream of a task's rig: (scene seed of the task, RIG_STREAM).
 RIG_STREAM = 29
@@ -84,7 +85,7 @@ def perturb_rig(cam_cfg: dict, rng: np.random.Generator, move_m: float = 0.0, ti
         x, y, z, roll, yaw, pitch = geometry.matrix_to_pose(pose)
         fov = float(intr["fov"]) + dfov
         if not 0.0 < fov < 180.0:
-            raise ValueError(f"{cam}: field of view {intr['fov']}° changed by {dfov:+.2f}° leaves (0°, 180°)")
+            raise UserError(f"{cam}: field of view {intr['fov']}° changed by {dfov:+.2f}° leaves (0°, 180°)")
         out[cam] = {"extrinsics": {"x": x, "y": y, "z": z, "roll": math.degrees(roll),
                                    "pitch": math.degrees(pitch), "yaw": math.degrees(yaw)},
                     "intrinsics": {"width": intr["width"], "height": intr["height"], "fov": fov}}
@@ -138,7 +139,7 @@ def main(argv=None) -> int:
         base = geometry.load_camera_config(args.base)
         rig = perturb_rig(base, np.random.default_rng(args.seed), args.move_m, args.tilt_deg, args.fov_deg,
                           exact=True)
-    except (FileNotFoundError, ValueError) as e:
+    except (FileNotFoundError, UserError) as e:  # anything else is a bug: its traceback
         p.error(str(e))
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(rig, indent=1) + "\n")

@@ -19,7 +19,8 @@ from typing import Any
 import jax
 import orbax.checkpoint as ocp
 
-from jparking.config import Config, ConfigError, load_config
+from jparking.config import Config, load_config
+from jparking.errors import UserError
 
 
 def _options(max_to_keep: int, best: bool, timeout_s: int = 1200) -> ocp.CheckpointManagerOptions:
@@ -107,7 +108,7 @@ def load_for_inference(workdir: str | Path, checkpoint: str = "best", cfg: Confi
     given) and the params + batch_stats of a checkpoint.
 
     A missing run, config or checkpoint is a FileNotFoundError; a checkpoint whose tree does not
-    match the config's network is a ValueError naming both.
+    match the config's network is a UserError naming both.
     """
     from jparking.models import init_variables  # the model is only needed here
 
@@ -116,10 +117,7 @@ def load_for_inference(workdir: str | Path, checkpoint: str = "best", cfg: Confi
         cfg_path = workdir / "config.yaml"
         if not cfg_path.is_file():
             raise FileNotFoundError(f"{cfg_path}: not a jparking run directory (no config.yaml)")
-        try:
-            cfg = load_config(cfg_path, overrides)
-        except ConfigError as e:
-            raise ValueError(str(e)) from None
+        cfg = load_config(cfg_path, overrides)
     step_dir = resolve_checkpoint(workdir, checkpoint)
     abstract = jax.eval_shape(lambda: init_variables(cfg, jax.random.PRNGKey(0), batch_size=1))
     # Restore onto this process's first device, whatever topology wrote the checkpoint (a
@@ -131,7 +129,7 @@ def load_for_inference(workdir: str | Path, checkpoint: str = "best", cfg: Confi
 
 def restore_variables(step_dir: str | Path, abstract, what: str = "the config's network"):
     """The params + batch_stats saved in checkpoint step directory `step_dir`, restored onto
-    `abstract` (its shapes, dtypes and shardings); a ValueError naming both when they differ."""
+    `abstract` (its shapes, dtypes and shardings); a UserError naming both when they differ."""
     step_dir = Path(step_dir).absolute()
     if not (step_dir / "variables").is_dir():
         raise FileNotFoundError(f"{step_dir}: not a checkpoint step directory (expected a folder holding variables/)")
@@ -139,7 +137,7 @@ def restore_variables(step_dir: str | Path, abstract, what: str = "the config's 
     try:
         variables = ckptr.restore(step_dir / "variables", abstract)
     except (ValueError, KeyError, TypeError) as e:
-        raise ValueError(f"checkpoint {step_dir} does not match {what}: {str(e).splitlines()[0][:400]}") from None
+        raise UserError(f"checkpoint {step_dir} does not match {what}: {str(e).splitlines()[0][:400]}") from None
     finally:
         ckptr.close()
     _check_shapes(abstract, variables, step_dir)
@@ -150,8 +148,8 @@ def _check_shapes(abstract, restored, where) -> None:
     a = jax.tree_util.tree_flatten_with_path(abstract)[0]
     r = jax.tree_util.tree_flatten_with_path(restored)[0]
     if len(a) != len(r):
-        raise ValueError(f"checkpoint {where}: {len(r)} arrays, the config's network has {len(a)}")
+        raise UserError(f"checkpoint {where}: {len(r)} arrays, the config's network has {len(a)}")
     for (pa, xa), (_, xr) in zip(a, r):
         if tuple(xa.shape) != tuple(xr.shape):
-            raise ValueError(f"checkpoint {where}: {jax.tree_util.keystr(pa)} has shape {tuple(xr.shape)}, "
+            raise UserError(f"checkpoint {where}: {jax.tree_util.keystr(pa)} has shape {tuple(xr.shape)}, "
                              f"the config's network expects {tuple(xa.shape)}")

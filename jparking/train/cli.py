@@ -45,6 +45,7 @@ def main(argv=None) -> int:
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s: %(message)s")
     logging.getLogger("absl").setLevel(logging.WARNING)  # orbax logs every save step at INFO
     from jparking.config import ConfigError, load_config
+    from jparking.errors import UserError
 
     try:
         cfg = load_config(args.config, args.set)  # first: it holds the multi-process time-outs
@@ -62,7 +63,7 @@ def main(argv=None) -> int:
         last = train_and_evaluate(cfg, args.workdir, args.data, max_steps=args.max_steps)
     except PeerLost as e:
         exit_now(str(e), 3)  # not through JAX's exit handler: it would wait for the lost process
-    except (NonFiniteLoss, FileNotFoundError, ValueError) as e:
+    except (NonFiniteLoss, FileNotFoundError, UserError) as e:  # anything else is a bug: its traceback
         print(f"error: {e}", file=sys.stderr)
         return 1
     except Exception:

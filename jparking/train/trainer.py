@@ -23,7 +23,7 @@ import optax
 from jax.sharding import Mesh, NamedSharding, PartitionSpec as P
 from tqdm import tqdm
 
-from jparking.config import Config, save_config
+from jparking.config import Config, ConfigError, save_config
 from jparking.data.pipeline import eval_batches, make_iterator, make_spec
 from jparking.data.reader import scan_split
 from jparking.eval.bev_seg import plot_bev_seg
@@ -231,7 +231,7 @@ def train_and_evaluate(cfg: Config, workdir: str | Path, data_dir: str | None = 
     mesh = Mesh(devices, ("data",))
     n_dev = devices.size
     if cfg.train.batch_size % n_dev:
-        raise ValueError(f"train.batch_size = {cfg.train.batch_size}: expected a multiple of the "
+        raise ConfigError(f"train.batch_size = {cfg.train.batch_size}: expected a multiple of the "
                          f"{n_dev} devices")
     replicated = NamedSharding(mesh, P())
     data_sharding = NamedSharding(mesh, P("data"))
