@@ -65,7 +65,10 @@ def test_loss_falls_and_checkpoints(tmp_path, small_dataset):
     val = _records(wd, "val")
     assert len(val) == 2 and {"loss", "tf_l2", "greedy_l2", "tf_hausdorff", "greedy_fourier"} <= set(val[0])
     assert (wd / "config.yaml").is_file() and list((wd / "tb").iterdir())
-    assert load_config(wd / "config.yaml").train.epochs == 4
+    written = load_config(wd / "config.yaml")
+    assert written.train.epochs == 4
+    # model.kernels "auto" (tiny.yaml's) is resolved once, for this backend, and written so
+    assert written.model.kernels == ("cpu" if jax.default_backend() == "cpu" else "xla")
     cfg, variables = load_for_inference(wd, "best")
     assert "params" in variables and "batch_stats" in variables
     # a second start resumes at the end: nothing more to do
