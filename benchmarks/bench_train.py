@@ -23,7 +23,6 @@ import time
 from pathlib import Path
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
 
@@ -51,16 +50,15 @@ def synthetic_batch(cfg, batch: int, rng: np.random.Generator) -> dict:
 def build(config: str, batch: int, sets=()):
     """(jitted train step compiled for `batch`, a fresh state, a synthetic batch, compile seconds)."""
     from jparking.config import load_config
-    from jparking.models import ParkingModel, init_variables
+    from jparking.models import ParkingModel
     from jparking.train.optim import make_optimizer
-    from jparking.train.trainer import TrainState, make_train_step
+    from jparking.train.state import initial_state
+    from jparking.train.trainer import make_train_step
 
     cfg = load_config(config, [f"train.batch_size={batch}", *sets])
     model = ParkingModel(cfg)
     tx = make_optimizer(cfg.train, 100)
-    v = init_variables(cfg, jax.random.PRNGKey(0))
-    state = TrainState(step=jnp.zeros((), jnp.int32), params=v["params"], batch_stats=v["batch_stats"],
-                       opt_state=tx.init(v["params"]), rng=jax.random.PRNGKey(1))
+    state = initial_state(cfg, tx)  # the state a run starts from
     b = jax.device_put(synthetic_batch(cfg, batch, np.random.default_rng(0)))
     t0 = time.perf_counter()
     step = jax.jit(make_train_step(cfg, model, tx), donate_argnums=0).lower(state, b).compile()
