@@ -172,7 +172,9 @@ class ModelConfig:
     # ±target_range across it, so that the slot's orientation is part of the target.
     target_shape: Literal["square", "oriented"] = "square"
     target_length: float = 3.7
-    # Jitter the target cell uniformly by up to this many metres per axis in training.
+    # Jitter the target cell in training by trunc(u·2T − T) cells per axis, u ~ U[0, 1),
+    # T = int(target_noise_threshold / BEV resolution) (the reference's rule). With T = 1 that is
+    # always 0: on a 0.4 m grid the default 0.5 m jitters nothing; 1.2 m gives up to ±2 cells.
     add_noise_to_target: bool = True
     target_noise_threshold: float = 0.5
     # How target and camera BEV features are fused: transformer "query", "plus" or "concat".
