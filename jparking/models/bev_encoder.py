@@ -49,10 +49,11 @@ class BasicBlock(nn.Module):
 
 
 class BevEncoder(nn.Module):
-    """(B, X, Y, C_in) → (B, size/16, size/16, channels[-1])."""
+    """(B, X, Y, C_in) → (B, size/16, size/16, channels[-1]); sizes from ModelConfig
+    (bev_encoder_size, bev_encoder_channels)."""
 
-    size: int = 256
-    channels: tuple[int, int, int] = (64, 128, 256)
+    size: int
+    channels: tuple[int, int, int]
     blocks_per_layer: int = 2
     dtype: Any = jnp.float32
     kernels: str = "xla"

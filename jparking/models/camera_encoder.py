@@ -58,16 +58,18 @@ class ASPP(nn.Module):
 
 
 class CameraEncoder(nn.Module):
-    """(B, H, W, 3) images → feature (B, h, w, bev_channels) and depth logits (B, h, w, D) or None."""
+    """(B, H, W, 3) images → feature (B, h, w, bev_channels) and depth logits (B, h, w, D) or None.
 
-    backbone: str = "efficientnet-b4"
-    width_scale: float = 1.0
-    depth_scale: float = 1.0
-    drop_connect_rate: float = 0.2
-    out_channels: int = 64
-    aspp_channels: int = 64
-    aspp_rates: tuple[int, ...] = (12, 24, 36)
-    aspp_dropout: float = 0.5
+    Sizes come from ModelConfig (lift_splat.py passes them); no default is repeated here."""
+
+    backbone: str
+    width_scale: float
+    depth_scale: float
+    drop_connect_rate: float
+    out_channels: int
+    aspp_channels: int
+    aspp_rates: tuple[int, ...]
+    aspp_dropout: float
     depth_bins: int = 0  # 0: no depth head
     dtype: Any = jnp.float32
     kernels: str = "xla"
