@@ -63,3 +63,10 @@ def keep_freed_memory() -> bool:
              for param, value in ((M_ARENA_MAX, 1), (M_MMAP_MAX, 0), (M_TRIM_THRESHOLD, -1)))
     _applied = ok
     return ok
+
+
+def run_command(main) -> int:
+    """A long-running command: the host allocator set up before jax starts its threads (no
+    per-step page faults), then `main()` on the command line; returns its exit status."""
+    keep_freed_memory()
+    return main()

@@ -92,12 +92,10 @@ def main(argv=None) -> int:
 
 
 def console_main() -> int:
-    """The command: the host allocator set up before jax starts its threads (no per-step page
-    faults, jparking/hostmem.py), then `main` on the command line."""
-    from jparking.hostmem import keep_freed_memory
+    """The command (jparking.hostmem.run_command: allocator first, then `main`)."""
+    from jparking.hostmem import run_command
 
-    keep_freed_memory()
-    return main()
+    return run_command(main)
 
 
 if __name__ == "__main__":

@@ -8,26 +8,14 @@ import numpy as np
 from jparking.config import load_config
 from jparking.eval import cli as evaluate
 from jparking.eval.closed_loop import EpisodeSpec, run_episodes
-from jparking.eval.planners import StraightLinePlanner
 from jparking.geometry import load_camera_config
 from jparking.sim.renderer import Renderer
 from jparking.sim.scene import generate_scene
+from tests.eval.test_ablation import LookingStraightLine
 
 CARLA_RIG = "configs/rigs/carla_400x300_fov100.json"
 CFG = load_config("configs/tiny.yaml", ["sim.render_size=[96,54]"])
 SEED = CFG.eval.seed + 5
-
-
-class LookingStraightLine(StraightLinePlanner):
-    needs_images = True
-
-    def __init__(self):
-        super().__init__(length=2.0)
-        self.seen = []
-
-    def plan(self, observations):
-        self.seen.extend(observations)
-        return super().plan(observations)
 
 
 def test_an_episode_on_another_rig_renders_that_rig_at_its_own_aspect():
