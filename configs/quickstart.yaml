@@ -38,8 +38,10 @@ model:
   # (60 held-out episodes, same data: PSR 35% with the square after 8 epochs, 62% with the
   # rectangle after 6; the plan clipped at the target, eval.clip_plan_at_target, in both).
   target_shape: oriented
-  # The auxiliary BEV segmentation head on the simulator's bev_gt maps (README); off here, as its
-  # effect on closed-loop success has not been measured. To try it:
+  # The auxiliary BEV segmentation head on the simulator's bev_gt maps (README); off here. Measured
+  # (docs/dagger.md, 150 held-out episodes): with this oriented target it changes nothing (74.0%
+  # sighted, 76.0% blind); with target_shape: square it makes the policy use its cameras (50.0%
+  # sighted, 34.0% blind) but parks 10 points worse than the square target without it. To try it:
   # bev_seg_head: true           (and train.bev_seg_weight below)
 train:
   epochs: 6
