@@ -67,7 +67,8 @@ eval:
 dagger:
   # One DAgger round after the behaviour-cloning run (docs/dagger.md): 30 roll-outs on
   # training-split worlds, up to 3 oracle-labelled states each, 2 epochs over the aggregate at
-  # half the learning rate. Measured on 150 held-out episodes (docs/dagger.md): PSR 63.3% ->
-  # 74.0% (paired +10.7 points [+2.6, +18.4]); the same 2 epochs without the new states gave
-  # 64.7%, so the gain is the states, not the extra training. rounds: 0 is the plain run.
+  # half the learning rate. Measured on 150 held-out episodes (docs/dagger.md): one run PSR
+  # 63.3% -> 74.0% (paired +10.7 points [+2.6, +18.4]; the same 2 epochs without the new states
+  # gave 64.7%), another 60.7% -> 55.3%. The quickstart evaluates the round with the best PSR on
+  # the validation worlds (dagger.eval_episodes). rounds: 0 is the plain run.
   rounds: 1

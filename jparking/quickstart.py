@@ -8,9 +8,11 @@ Installed, `jparking-quickstart [...]` is the same command.
 Training is `jparking.train.dagger`: round 0 trains the config on the generated data
 (<workdir>/round_00), and each of the config's `dagger.rounds` rounds drives the policy on
 training-split worlds, has the simulator's expert label the states it visited, and fine-tunes on
-the aggregate (docs/dagger.md). Every stage resumes: the dataset is generated once (a task at a
-time, so an interrupted generation continues), training continues from its latest checkpoint,
-and the evaluation is redone only when the checkpoint (or --episodes / --blind-check) changed.
+the aggregate (docs/dagger.md). The round evaluated is the one that parked most often on the
+validation-split worlds of the per-round evaluation (a tie: the later one). Every stage resumes:
+the dataset is generated once (a task at a time, so an interrupted generation continues),
+training continues from its latest checkpoint, and the evaluation is redone only when the
+checkpoint (or --episodes / --blind-check) changed.
 The evaluation runs every held-out episode twice, sighted and with the cameras ablated
 (--blind-check, default the sky rig), so that the report shows what the cameras are worth
 (docs/metrics.md). Prints the Table-I-style report and the paths of the pictures.
@@ -51,7 +53,7 @@ def main(argv=None) -> int:
 
     from jparking.eval import run_evaluation
     from jparking.train.checkpoint import load_for_inference, resolve_checkpoint
-    from jparking.train.dagger import Interrupted, round_dir, run_dagger
+    from jparking.train.dagger import Interrupted, best_round, round_dir, run_dagger
     from jparking.train.trainer import NonFiniteLoss
 
     workdir = Path(args.workdir)
@@ -59,7 +61,7 @@ def main(argv=None) -> int:
     rounds = cfg.dagger.rounds
     print(f"[1/3 data + 2/3 train, {rounds} closed-loop round(s)] {workdir} (config {args.config})", flush=True)
     try:
-        run_dagger(cfg, workdir, rounds)
+        records = run_dagger(cfg, workdir, rounds)
     except Interrupted as e:
         print(f"stopped: {e}", file=sys.stderr)
         return 1
@@ -68,16 +70,21 @@ def main(argv=None) -> int:
         return 1
     t_train = time.time() - t0
 
-    run = round_dir(workdir, rounds)
+    # The round that parks most often on the validation worlds: a round can also make it worse.
+    best = best_round(records)
+    run = round_dir(workdir, best)
     out = workdir / "eval"
     step_dir = resolve_checkpoint(run, "best")
+    val_psr = ", ".join(f"round {r['round']} {r['psr']:.1f}%" for r in records)
+    print(f"[3/3 evaluate] round {best}: the best on {records[0]['episodes']} validation-world episodes "
+          f"(PSR {val_psr})", flush=True)
     blind_check = None if args.blind_check == "none" else args.blind_check
     stamp = {"checkpoint": str(step_dir), "episodes": args.episodes or cfg.eval.episodes, "blind_check": blind_check}
     done = out / "report.json"
     if done.is_file() and json.loads(done.read_text()).get("meta", {}).get("quickstart") == stamp:
         print(f"[3/3 evaluate] up to date: {done}")
     else:
-        print(f"[3/3 evaluate] closed loop on held-out worlds, checkpoint {step_dir.name}", flush=True)
+        print(f"[3/3 evaluate] closed loop on held-out worlds, checkpoint {run.name}/{step_dir.name}", flush=True)
         cfg, variables = load_for_inference(run, "best")
         run_evaluation(cfg, "model", variables, out, episodes=args.episodes,
                                 data_dir=str(workdir / "data"), open_loop=True, checkpoint=str(step_dir),

@@ -7,6 +7,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 REPO = Path(__file__).resolve().parents[1]
 SETS = ["data.num_workers=0", "train.val_greedy_samples=4", "train.log_every_steps=1",
         "train.schedule=constant", "train.learning_rate=3e-3", "train.epochs=1",
@@ -25,6 +27,7 @@ def _quickstart(workdir):
     return r.stdout
 
 
+@pytest.mark.slow
 def test_quickstart_runs_end_to_end_and_resumes(tmp_path):
     wd = tmp_path / "qs"
     out = _quickstart(wd)
@@ -41,6 +44,9 @@ def test_quickstart_runs_end_to_end_and_resumes(tmp_path):
     rounds = [json.loads(line) for line in (wd / "metrics.jsonl").read_text().splitlines()]
     assert [r["round"] for r in rounds] == [0, 1] and rounds[1]["train_samples"] > rounds[0]["train_samples"]
     assert str(wd / "dagger.png") in pictures
+    # the held-out evaluation is of the round that parked most often on the validation worlds
+    best = max(rounds, key=lambda r: (r["psr"], r["round"]))["round"]
+    assert Path(report["meta"]["checkpoint"]).parent.parent.parent.name == f"round_{best:02d}"
 
     def trained_steps():
         return [[json.loads(line)["step"] for line in (wd / r / "metrics.jsonl").read_text().splitlines()]

@@ -315,6 +315,15 @@ def round_record(k: int, report: dict, labels: dict | None, train_samples: int |
     return rec
 
 
+def best_round(records: Sequence[dict]) -> int:
+    """The round whose checkpoint parks most often on the validation worlds (the records'
+    `psr`); a tie goes to the later round, which has trained on more states. Chosen on
+    validation-split worlds only, so the evaluation worlds stay unseen."""
+    if not records:
+        raise ValueError("best_round: no round records")
+    return max(records, key=lambda r: (r["psr"], r["round"]))["round"]
+
+
 def plot_rounds(records: Sequence[dict], path: Path) -> None:
     """PSR and collision rate per round, each with its 95% Wilson interval."""
     import matplotlib

@@ -67,6 +67,15 @@ def test_select_states():
     assert dagger.candidate_order(6, 2) == [1, 5, 4, 3, 2]
 
 
+def test_best_round_is_the_best_on_the_validation_worlds():
+    recs = [{"round": 0, "psr": 73.3}, {"round": 1, "psr": 60.0}, {"round": 2, "psr": 66.7}]
+    assert dagger.best_round(recs) == 0  # a round that made it worse is not evaluated
+    assert dagger.best_round([{"round": 0, "psr": 70.0}, {"round": 1, "psr": 70.0}]) == 1  # tie: later
+    assert dagger.best_round([{"round": 0, "psr": 50.0}]) == 0
+    with pytest.raises(ValueError, match="no round records"):
+        dagger.best_round([])
+
+
 def test_labelled_tasks_start_at_the_visited_pose_and_end_parked(rollouts, tmp_path):
     cfg, eps = rollouts
     jobs = dagger.label_jobs(cfg, eps, 1, tmp_path)
