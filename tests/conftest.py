@@ -20,9 +20,3 @@ from tests._datasets import write_small_dataset  # noqa: E402
 @pytest.fixture
 def small_dataset(tmp_path) -> Path:
     return write_small_dataset(tmp_path)
-
-
-def pytest_collection_modifyitems(items):
-    """The heavier tests (marked slow) first: with `-n 2` each worker takes the next test when it
-    is free, so the long ones run side by side from the start instead of one at the end."""
-    items.sort(key=lambda item: item.get_closest_marker("slow") is None)
