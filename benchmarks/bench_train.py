@@ -6,7 +6,9 @@
 Random weights and a synthetic batch with the reference rig's cameras (so the splat spreads
 points as real data does), the batch resident on the device: this is the step the training loop
 runs, without the input pipeline (benchmarks/bench_pipeline.py measures that). Reports the
-compile time and the median step time over --steps runs after one warm-up step.
+compile time, the median step time over --steps runs after one warm-up step, the step's XLA
+scratch buffer (`xla_temp_gb`) and the process's peak resident memory (`peak_rss_gb`, 10⁹ bytes;
+the compiler's freed memory is handed back before the first step, as the training loop does).
 
 `--against KEY=VALUE` (repeatable) compares two variants fairly on a machine whose speed drifts
 (here: ±10% between runs minutes apart): the base config (with --set) and the same plus the
@@ -18,12 +20,15 @@ from __future__ import annotations
 
 import argparse
 import json
+import resource
 import statistics
 import time
 from pathlib import Path
 
 import jax
 import numpy as np
+
+from jparking.hostmem import release_free_memory
 
 
 def synthetic_batch(cfg, batch: int, rng: np.random.Generator) -> dict:
@@ -62,7 +67,9 @@ def build(config: str, batch: int, sets=()):
     b = jax.device_put(synthetic_batch(cfg, batch, np.random.default_rng(0)))
     t0 = time.perf_counter()
     step = jax.jit(make_train_step(cfg, model, tx), donate_argnums=0).lower(state, b).compile()
-    return step, state, b, time.perf_counter() - t0
+    seconds = time.perf_counter() - t0
+    release_free_memory()  # as the training loop does after compiling its step (jparking/hostmem.py)
+    return step, state, b, seconds
 
 
 def alternate(runs, rounds: int) -> list[list[float]]:
@@ -92,18 +99,22 @@ class _Stepper:
         jax.block_until_ready(self.metrics)
 
 
-def _summary(config, batch, compile_s, times, metrics) -> dict:
+def _summary(config, batch, compile_s, times, metrics, step) -> dict:
     med = statistics.median(times)
     return {"config": config, "batch": batch, "compile_s": round(compile_s, 1), "step_s": round(med, 4),
             "samples_per_s": round(batch / med, 2), "backend": jax.default_backend(),
-            "device": str(jax.devices()[0].device_kind), "loss": float(metrics["loss"])}
+            "device": str(jax.devices()[0].device_kind), "loss": float(metrics["loss"]),
+            # XLA's scratch buffer for one step (activations kept for the backward pass, gradients)
+            "xla_temp_gb": round(step.memory_analysis().temp_size_in_bytes / 1e9, 3),
+            # the whole process's peak resident memory so far (Linux reports it in KiB)
+            "peak_rss_gb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024 / 1e9, 3)}
 
 
 def measure(config: str, batch: int, steps: int, sets=()) -> dict:
     step, state, b, compile_s = build(config, batch, sets)
     run = _Stepper(step, state, b)
     (times,) = alternate([run], steps)
-    return _summary(config, batch, compile_s, times, run.metrics)
+    return _summary(config, batch, compile_s, times, run.metrics, step)
 
 
 def compare(config: str, batch: int, steps: int, sets=(), against=()) -> dict:
@@ -115,7 +126,7 @@ def compare(config: str, batch: int, steps: int, sets=(), against=()) -> dict:
         runs.append(_Stepper(step, state, batch_arrays))
         compile_s.append(seconds)
     times = alternate(runs, steps)
-    res_a, res_b = ({**_summary(config, batch, c, t, r.metrics), "sets": v}
+    res_a, res_b = ({**_summary(config, batch, c, t, r.metrics, r.step), "sets": v}
                     for c, t, r, v in zip(compile_s, times, runs, variants))
     return {"a": res_a, "b": res_b, "speedup_b_over_a": round(res_a["step_s"] / res_b["step_s"], 3),
             "step_s_a": [round(t, 4) for t in times[0]], "step_s_b": [round(t, 4) for t in times[1]]}

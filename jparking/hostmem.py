@@ -16,6 +16,11 @@ batch 16, but B4 steps at batch 4 were 2–14% slower with it (cause not found; 
 the convolution backward passes of benchmarks/README.md item (5)): set
 JPARKING_HOST_MALLOC=default for large CPU batches.
 
+The heap then also keeps what the compiler freed (≈ 3 GB while compiling the B4 training step),
+and a step's scratch buffer would be added on top of it: the training loop (and
+benchmarks/bench_train.py) therefore calls `release_free_memory()` once, after compiling the
+step and before running it.
+
 It acts only on glibc (Linux) and only where it is called: the entry points (`jparking-train`
 or `train.py`, `jparking-evaluate` or `evaluate.py`, `jparking-quickstart`, our benchmarks, the
 test session) call it first thing, before any thread starts. Set `JPARKING_HOST_MALLOC=default` to leave the allocator alone.
@@ -63,6 +68,24 @@ def keep_freed_memory() -> bool:
              for param, value in ((M_ARENA_MAX, 1), (M_MMAP_MAX, 0), (M_TRIM_THRESHOLD, -1)))
     _applied = ok
     return ok
+
+
+def release_free_memory() -> bool:
+    """Give the heap's free pages back to the kernel now (`malloc_trim(0)`); True if glibc did.
+
+    With `keep_freed_memory` the heap never shrinks on its own, so the compiler's working memory
+    (≈ 3 GB for the B4 training step) would stay in the process beside the step's buffers and
+    add to its peak. The training loop calls this once, after compiling the step and before
+    running it; later steps then reuse the step's own freed buffers as before. A no-op off glibc."""
+    try:
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
+        trim = libc.malloc_trim
+        libc.gnu_get_libc_version
+    except (OSError, AttributeError):
+        return False
+    trim.argtypes = (ctypes.c_size_t,)
+    trim.restype = ctypes.c_int
+    return trim(0) == 1
 
 
 def run_command(main) -> int:

@@ -67,3 +67,36 @@ def test_bad_setting_names_the_variable():
                           "keep_freed_memory()"], env=env, capture_output=True, text=True, timeout=60)
     assert out.returncode != 0
     assert "JPARKING_HOST_MALLOC='huge'" in out.stderr and "'keep'" in out.stderr
+
+
+RELEASE = f"""
+import ctypes, json
+from jparking.hostmem import keep_freed_memory, release_free_memory
+keep_freed_memory()
+def rss():
+    return int(open("/proc/self/statm").read().split()[1]) * 4096
+libc = ctypes.CDLL("libc.so.6")
+libc.malloc.restype = ctypes.c_void_p
+libc.malloc.argtypes = (ctypes.c_size_t,)
+libc.free.argtypes = (ctypes.c_void_p,)
+base = rss()
+blocks = [libc.malloc(1 << 20) for _ in range(256)]  # 256 MB in 1 MB blocks, as a compiler frees them
+for p in blocks:
+    ctypes.memset(p, 1, 1 << 20)
+for p in blocks:
+    libc.free(p)
+kept = rss()
+released = release_free_memory()
+print(json.dumps({{"base": base, "kept": kept, "after": rss(), "released": released}}))
+"""
+
+
+def test_release_hands_kept_memory_back():
+    """With freed memory kept, the heap holds what was freed until release_free_memory()."""
+    out = subprocess.run([sys.executable, "-c", RELEASE], env={"PATH": "/usr/bin:/bin"}, capture_output=True,
+                         text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    r = json.loads(out.stdout.strip().splitlines()[-1])
+    assert r["released"] is True
+    assert r["kept"] - r["base"] > 200 << 20, r  # freed, but still resident
+    assert r["after"] - r["base"] < 20 << 20, r  # handed back

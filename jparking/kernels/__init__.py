@@ -33,14 +33,17 @@ class KernelSet:
     """The functions a set provides (signatures and shapes: `xla.py`)."""
 
     pointwise_conv: Callable  # (x (B, H, W, I), w (I, O)) -> (B, H, W, O)
+    gated_pointwise_conv: Callable  # (x (B, H, W, I), gate (B, 1, 1, I), w (I, O)) -> (B, H, W, O)
     conv2d: Callable  # (x NHWC, w HWIO, stride, padding, dilation) -> NHWC
     depthwise_conv: Callable  # (x (B, H, W, C), w (kh, kw, C), stride, padding) -> (B, H', W', C)
-    batch_norm_train: Callable  # (x float32, scale, bias, epsilon) -> (y, mean, biased variance)
+    batch_norm_train: Callable  # (x float32, scale, bias, epsilon, activation) -> (act(y), mean, biased var)
 
 
 KERNEL_SETS: dict[str, KernelSet] = {
-    "xla": KernelSet(xla.pointwise_conv, xla.conv2d, xla.depthwise_conv, xla.batch_norm_train),
-    "cpu": KernelSet(cpu.pointwise_conv, cpu.conv2d, cpu.depthwise_conv, cpu.batch_norm_train),
+    "xla": KernelSet(xla.pointwise_conv, xla.gated_pointwise_conv, xla.conv2d, xla.depthwise_conv,
+                     xla.batch_norm_train),
+    "cpu": KernelSet(cpu.pointwise_conv, cpu.gated_pointwise_conv, cpu.conv2d, cpu.depthwise_conv,
+                     cpu.batch_norm_train),
 }
 
 

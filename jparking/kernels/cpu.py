@@ -45,6 +45,33 @@ def _pointwise_bwd(res, g_bhwo):
 pointwise_conv.defvjp(_pointwise_fwd, _pointwise_bwd)
 
 
+@jax.custom_vjp
+def gated_pointwise_conv(x_bhwi: jax.Array, gate_b11i: jax.Array, w_io: jax.Array) -> jax.Array:
+    """`pointwise_conv(x · gate, w)` whose backward never forms x · gate: the kernel gradient
+    is Σ_b gate[b, i]·(Σ_hw x[b, hw, i]·g[b, hw, o]), a batched matmul. Autodiff keeps x · gate
+    for the kernel gradient beside x itself (needed for the gate's gradient): one
+    activation-sized array more per MBConv block, alive from the forward pass to the backward."""
+    return xla.gated_pointwise_conv(x_bhwi, gate_b11i, w_io)
+
+
+def _gated_pointwise_fwd(x_bhwi, gate_b11i, w_io):
+    return gated_pointwise_conv(x_bhwi, gate_b11i, w_io), (x_bhwi, gate_b11i, w_io)
+
+
+def _gated_pointwise_bwd(res, g_bhwo):
+    x, gate, w = res
+    b, i, o = x.shape[0], w.shape[0], w.shape[1]
+    g_gated = jnp.einsum("bhwo,io->bhwi", g_bhwo, w)  # the gradient of x · gate
+    per_sample = jnp.einsum("bni,bno->bio", x.reshape(b, -1, i), g_bhwo.reshape(b, -1, o),
+                            preferred_element_type=jnp.float32)
+    gw = jnp.einsum("bio,bi->io", per_sample, gate.reshape(b, i).astype(jnp.float32)).astype(w.dtype)
+    g_gate = jnp.sum(g_gated * x, axis=(1, 2), keepdims=True, dtype=jnp.float32).astype(gate.dtype)
+    return g_gated * gate, g_gate, gw
+
+
+gated_pointwise_conv.defvjp(_gated_pointwise_fwd, _gated_pointwise_bwd)
+
+
 def conv2d(x_bhwc: jax.Array, w_hwio: jax.Array, stride: int, padding: Padding, dilation: int = 1) -> jax.Array:
     """`conv2d_tap_grad` where it applies (stride 1 or no dilation), XLA's convolution otherwise
     (strided dilated convolutions: none is used)."""
@@ -75,20 +102,44 @@ def _conv2d_tap_grad_fwd(x_bhwc, w_hwio, stride, padding, dilation):
     return xla.conv2d(x_bhwc, w_hwio, stride, padding, dilation), (x_bhwc, w_hwio)
 
 
+def _tap_kernel_grad(xp_bhwc: jax.Array, g_bhwo: jax.Array, kernel_hw: tuple[int, int], stride: int,
+                     dilation: int) -> jax.Array:
+    """Σ_n xp_tap[n, i]·g[n, o] over the B·H·W output positions for every tap: (kh, kw, I, O).
+
+    Each tap's window of the padded input is a copy (the matmul needs it contiguous), so the
+    taps run in a loop (`lax.scan`, one per phase of the stride: the window of tap (i, j) is a
+    plain slice of phase (i·d mod s, j·d mod s) of the input) and one window is alive at a time.
+    Unrolled, XLA cut every window as soon as the forward pass had made the input and kept them
+    all until the output gradient came: the B4 step at batch 4 held 49 windows of its BEV
+    encoder's 7×7/2 conv (0.82 GB) and ≈ 0.6 GB of the 3×3 convolutions' at its peak."""
+    (kh, kw), s, d = kernel_hw, stride, dilation
+    b, ho, wo, co = g_bhwo.shape
+    ci = xp_bhwc.shape[-1]
+    g = g_bhwo.reshape(-1, co)
+    grads = {}
+    for a in range(s):
+        for a2 in range(s):
+            taps = [(i, j) for i in range(kh) for j in range(kw) if (i * d) % s == a and (j * d) % s == a2]
+            if not taps:
+                continue
+            phase = xp_bhwc[:, a::s, a2::s] if s > 1 else xp_bhwc
+            offsets = jnp.asarray([((i * d) // s, (j * d) // s) for i, j in taps], jnp.int32)
+
+            def tap(_, off, phase=phase):
+                x_tap = jax.lax.dynamic_slice(phase, (0, off[0], off[1], 0), (b, ho, wo, ci))
+                return None, jnp.einsum("ni,no->io", x_tap.reshape(-1, ci), g, preferred_element_type=jnp.float32)
+
+            _, per_tap = jax.lax.scan(tap, None, offsets)
+            grads.update({ij: per_tap[t] for t, ij in enumerate(taps)})
+    return jnp.stack([grads[(i, j)] for i in range(kh) for j in range(kw)]).reshape(kh, kw, ci, co)
+
+
 def _conv2d_tap_grad_bwd(stride, padding, dilation, res, g_bhwo):
     x, w = res
     s, d = stride, dilation
     xp = jnp.pad(x, ((0, 0), *padding, (0, 0)))
     kh, kw, ci, co = w.shape
-    b, ho, wo, _ = g_bhwo.shape
-    g = g_bhwo.reshape(-1, co)
-
-    def tap(i, j):
-        r, c = i * d, j * d
-        x_tap = jax.lax.slice(xp, (0, r, c, 0), (b, r + (ho - 1) * s + 1, c + (wo - 1) * s + 1, ci), (1, s, s, 1))
-        return jnp.einsum("ni,no->io", x_tap.reshape(-1, ci), g, preferred_element_type=jnp.float32)
-
-    gw = jnp.stack([jnp.stack([tap(i, j) for j in range(kw)]) for i in range(kh)]).astype(w.dtype)
+    gw = _tap_kernel_grad(xp, g_bhwo, (kh, kw), s, d).astype(w.dtype)
     if s == 1:
         transpose = jax.linear_transpose(lambda a: xla.conv2d(a, w, 1, padding, d), x)
         return transpose(g_bhwo)[0], gw
@@ -213,31 +264,52 @@ def _depthwise_bwd(stride, padding, res, g_bhwc):
 depthwise_conv.defvjp(_depthwise_fwd, _depthwise_bwd)
 
 
-@functools.partial(jax.custom_vjp, nondiff_argnums=(3,))
-def batch_norm_train(x32: jax.Array, scale: jax.Array, bias: jax.Array, epsilon: float):
-    """Training-mode BatchNorm over all axes but the last, float32: returns (y, mean, biased
-    variance). Its backward is the textbook one, two reductions (Σg, Σg·(x − mean)) and one
-    elementwise pass; autodiff of the two-pass variance made XLA on CPU do several more passes
-    over the activations (an EfficientNet block's gradient: 12–16% faster this way)."""
-    return xla.batch_norm_train(x32, scale, bias, epsilon)
+@functools.partial(jax.custom_vjp, nondiff_argnums=(3, 4))
+def batch_norm_train(x32: jax.Array, scale: jax.Array, bias: jax.Array, epsilon: float,
+                     activation: str | None = None):
+    """Training-mode BatchNorm over all axes but the last, float32, then `activation` (None,
+    "relu" or "swish"): returns (activation(y), mean, biased variance).
+
+    Its backward is the textbook one, two reductions (Σg, Σg·(x − mean)) and one elementwise
+    pass; autodiff of the two-pass variance made XLA on CPU do several more passes over the
+    activations (an EfficientNet block's gradient: 12–16% faster this way). It keeps only the
+    input and the per-channel statistics for the backward and recomputes x − mean, y and the
+    activation's derivative there, inside that elementwise pass: autodiff would keep x − mean,
+    y and swish's sigmoid as well, three more activation-sized arrays per BatchNorm, which made
+    most of a B4 training step's peak memory (benchmarks/README.md)."""
+    return xla.batch_norm_train(x32, scale, bias, epsilon, activation)
 
 
-def _batch_norm_fwd(x32, scale, bias, epsilon):
-    y, mean, var = batch_norm_train(x32, scale, bias, epsilon)
-    return (y, mean, var), (x32, mean, jax.lax.rsqrt(var + epsilon), scale)
+def _batch_norm_fwd(x32, scale, bias, epsilon, activation):
+    out, mean, var = batch_norm_train(x32, scale, bias, epsilon, activation)
+    return (out, mean, var), (x32, mean, jax.lax.rsqrt(var + epsilon), scale, bias)
 
 
-def _batch_norm_bwd(epsilon, res, cts):
-    x32, mean, rstd, scale = res
+def _batch_norm_bwd(epsilon, activation, res, cts):
+    x32, mean, rstd, scale, bias = res
     g, g_mean, g_var = cts
     axes = tuple(range(x32.ndim - 1))
     n = math.prod(x32.shape[:-1])
-    xc = x32 - mean
+    # Every activation-sized term is written as x·(per-channel) + (per-channel) inside an
+    # expression of the cotangent g, never as a standalone x − mean or x̂: XLA would merge the
+    # standalone form with the forward pass's own x − mean (common-subexpression elimination;
+    # XLA on CPU removes optimization barriers before that pass), or compute it right after the
+    # forward pass since it needs nothing else, and keep it until here either way.
+    a = scale * rstd  # y = x·a + b
+    if activation is not None:  # through the activation first: g ← g · act'(y)
+        y = x32 * a + (bias - mean * a)
+        if activation == "relu":
+            g = jnp.where(y > 0, g, 0.0)
+        else:  # swish: d/dy y·σ(y) = σ(y)·(1 + y·(1 − σ(y)))
+            sig = jax.nn.sigmoid(y)
+            g = g * (sig * (1 + y * (1 - sig)))
     g_bias = jnp.sum(g, axes)
-    g_scale = jnp.sum(g * xc, axes) * rstd
-    # through y, then through the mean and variance outputs themselves (the running statistics
-    # use them; their cotangents are zero in training, but the function stays exact)
-    gx = (scale * rstd) * (g - g_bias / n - xc * (rstd * g_scale / n)) + g_mean / n + xc * (2 * g_var / n)
+    g_scale = (jnp.sum(g * x32, axes) - mean * g_bias) * rstd  # Σ g·x̂
+    # through y: a·(g − Σg/n − x̂·Σg·x̂/n); then through the mean and variance outputs themselves
+    # (the running statistics use them; their cotangents are zero in training, but the function
+    # stays exact): Σ/n and 2(x − mean)/n
+    k = a * rstd * g_scale / n - 2 * g_var / n  # the coefficient of x − mean
+    gx = a * g - x32 * k + (mean * k - a * g_bias / n + g_mean / n)
     return gx, g_scale, g_bias
 
 

@@ -20,6 +20,12 @@ def pointwise_conv(x_bhwi: jax.Array, w_io: jax.Array) -> jax.Array:
     return jnp.einsum("bhwi,io->bhwo", x_bhwi, w_io)
 
 
+def gated_pointwise_conv(x_bhwi: jax.Array, gate_b11i: jax.Array, w_io: jax.Array) -> jax.Array:
+    """`pointwise_conv(x · gate, w)`, the gate (B, 1, 1, I) broadcast over H and W: a
+    squeeze-excite's channel gate followed by the 1×1 projection."""
+    return pointwise_conv(x_bhwi * gate_b11i, w_io)
+
+
 def conv2d(x_bhwc: jax.Array, w_hwio: jax.Array, stride: int, padding: Padding, dilation: int = 1) -> jax.Array:
     """A convolution (NHWC input, HWIO kernel) with explicit padding and kernel dilation."""
     return jax.lax.conv_general_dilated(x_bhwc, w_hwio, window_strides=(stride, stride), padding=padding,
@@ -45,7 +51,12 @@ def normalize(x32, mean, var, scale, bias, epsilon: float) -> jax.Array:
     return (x32 - mean) * (scale * jax.lax.rsqrt(var + epsilon)) + bias
 
 
-def batch_norm_train(x32: jax.Array, scale: jax.Array, bias: jax.Array, epsilon: float):
-    """Training-mode BatchNorm over all axes but the last, float32: (y, mean, biased variance)."""
+ACTIVATIONS = {None: lambda y: y, "relu": jax.nn.relu, "swish": lambda y: y * jax.nn.sigmoid(y)}
+
+
+def batch_norm_train(x32: jax.Array, scale: jax.Array, bias: jax.Array, epsilon: float,
+                     activation: str | None = None):
+    """Training-mode BatchNorm over all axes but the last, float32, then `activation` (None,
+    "relu" or "swish", in float32): (activation(y), mean, biased variance)."""
     mean, var = batch_moments(x32)
-    return normalize(x32, mean, var, scale, bias, epsilon), mean, var
+    return ACTIVATIONS[activation](normalize(x32, mean, var, scale, bias, epsilon)), mean, var

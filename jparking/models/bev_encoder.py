@@ -39,7 +39,7 @@ class BasicBlock(nn.Module):
     def __call__(self, x: jax.Array, train: bool) -> jax.Array:
         dt, kn, c = self.dtype, self.kernels, self.channels
         y = Conv2d(c, 3, self.strides, torch_padding(3), dtype=dt, kernels=kn, name="conv1")(x)
-        y = nn.relu(torch_bn(dt, kn, "bn1")(y, train))
+        y = torch_bn(dt, kn, "bn1", "relu")(y, train)
         y = Conv2d(c, 3, 1, torch_padding(3), dtype=dt, kernels=kn, name="conv2")(y)
         y = torch_bn(dt, kn, "bn2")(y, train)
         if self.strides != 1 or x.shape[-1] != c:
@@ -63,7 +63,7 @@ class BevEncoder(nn.Module):
         dt, kn = self.dtype, self.kernels
         x = resize_bilinear(bev_bxyc.astype(dt), (self.size, self.size))
         x = Conv2d(self.channels[0], 7, 2, torch_padding(7), dtype=dt, kernels=kn, name="conv1")(x)
-        x = nn.relu(torch_bn(dt, kn, "bn1")(x, train))
+        x = torch_bn(dt, kn, "bn1", "relu")(x, train)
         x = nn.max_pool(x, (3, 3), strides=(2, 2), padding=((1, 1), (1, 1)))
         for layer, c in enumerate(self.channels, start=1):
             for i in range(self.blocks_per_layer):

@@ -43,17 +43,17 @@ class ASPP(nn.Module):
         dt, kn, c = self.dtype, self.kernels, self.channels
         conv = lambda name, k=1, rate=1: Conv2d(c, k, padding=torch_padding(k, rate), dilation=rate, dtype=dt,
                                                 kernels=kn, name=name)
-        branches = [nn.relu(torch_bn(dt, kn, "convs_0_1")(conv("convs_0_0")(x_bhwc), train))]
+        branches = [torch_bn(dt, kn, "convs_0_1", "relu")(conv("convs_0_0")(x_bhwc), train)]
         for i, rate in enumerate(self.rates, start=1):
             y = conv(f"convs_{i}_0", 3, rate)(x_bhwc)
-            branches.append(nn.relu(torch_bn(dt, kn, f"convs_{i}_1")(y, train)))
+            branches.append(torch_bn(dt, kn, f"convs_{i}_1", "relu")(y, train))
         i = len(self.rates) + 1
         pooled = jnp.mean(x_bhwc.astype(jnp.float32), axis=(1, 2), keepdims=True).astype(dt)
-        pooled = nn.relu(torch_bn(dt, kn, f"convs_{i}_2")(conv(f"convs_{i}_1")(pooled), train))
+        pooled = torch_bn(dt, kn, f"convs_{i}_2", "relu")(conv(f"convs_{i}_1")(pooled), train)
         # bilinear upsampling of a 1×1 map is a broadcast
         branches.append(jnp.broadcast_to(pooled, x_bhwc.shape[:3] + (c,)))
         y = jnp.concatenate(branches, axis=-1)
-        y = nn.relu(torch_bn(dt, kn, "project_1")(conv("project_0")(y), train))
+        y = torch_bn(dt, kn, "project_1", "relu")(conv("project_0")(y), train)
         return nn.Dropout(self.dropout, deterministic=not train)(y)
 
 
@@ -89,7 +89,7 @@ class CameraEncoder(nn.Module):
         c16 = s16.shape[-1]
         x = ASPP(self.aspp_channels, self.aspp_rates, self.aspp_dropout, dt, kn, name=f"{prefix}_1_0")(s16, train)
         x = Conv2d(self.aspp_channels, 3, padding=torch_padding(3), dtype=dt, kernels=kn, name=f"{prefix}_1_1")(x)
-        x = nn.relu(torch_bn(dt, kn, f"{prefix}_1_2")(x, train))
+        x = torch_bn(dt, kn, f"{prefix}_1_2", "relu")(x, train)
         x = Conv2d(c16, 1, use_bias=True, dtype=dt, kernels=kn, name=f"{prefix}_1_4")(x)
         return UpsampleConcat(out, dt, kn, name=f"{prefix}_2")(x, s8, train)
 
@@ -108,5 +108,5 @@ class UpsampleConcat(nn.Module):
         x = jnp.concatenate([skip_bhwc.astype(dt), x.astype(dt)], axis=-1)
         for conv, bn in (("conv_0", "conv_1"), ("conv_3", "conv_4")):
             x = Conv2d(self.out_channels, 3, padding=torch_padding(3), dtype=dt, kernels=kn, name=conv)(x)
-            x = nn.relu(torch_bn(dt, kn, bn)(x, train))
+            x = torch_bn(dt, kn, bn, "relu")(x, train)
         return x

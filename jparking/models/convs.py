@@ -31,7 +31,7 @@ import numpy as np
 from flax import linen as nn
 
 from jparking.kernels import kernel_set
-from jparking.kernels.xla import Padding, normalize
+from jparking.kernels.xla import ACTIVATIONS, Padding, normalize
 
 # He-normal over fan-out, the usual init of conv nets (torchvision ResNet, EfficientNet).
 conv_init = nn.initializers.variance_scaling(2.0, "fan_out", "normal")
@@ -70,13 +70,19 @@ class Conv2d(nn.Module):
     kernels: str = "xla"
 
     @nn.compact
-    def __call__(self, x_bhwc: jax.Array) -> jax.Array:
+    def __call__(self, x_bhwc: jax.Array, gate: jax.Array | None = None) -> jax.Array:
+        """`gate` (B, 1, 1, C_in), for a 1×1 convolution only: the convolution of x · gate (the
+        kernel set's `gated_pointwise_conv`)."""
         k, s = self.kernel_size, self.strides
         kernel = self.param("kernel", conv_init, (k, k, x_bhwc.shape[-1], self.features), jnp.float32)
         x = x_bhwc.astype(self.dtype)
         w = kernel.astype(self.dtype)
         ops = kernel_set(self.kernels)
-        if k == 1 and self.padding == ((0, 0), (0, 0)):
+        if gate is not None:
+            if (k, s, self.padding) != (1, 1, ((0, 0), (0, 0))):
+                raise ValueError(f"Conv2d {self.name}: a gate needs a 1×1 stride-1 convolution without padding")
+            y = ops.gated_pointwise_conv(x, gate.astype(self.dtype), w[0, 0])
+        elif k == 1 and self.padding == ((0, 0), (0, 0)):
             y = ops.pointwise_conv(x[:, ::s, ::s], w[0, 0])
         elif _only_centre_tap_sees_input(k, s, self.padding, self.dilation, x.shape[1:3]):
             y = ops.pointwise_conv(x, w[k // 2, k // 2])
@@ -128,12 +134,17 @@ class BatchNorm(nn.Module):
     normalisation are computed in float32 (the kernel set's `batch_norm_train` in training); the
     output is cast to `dtype`. Under a data-parallel `jit` the mean over the batch axis is the
     global batch mean.
+
+    `activation` ("relu", "swish" or None) is the one that follows the BatchNorm in the network,
+    applied in float32 before the cast; inside the kernel so that the "cpu" kernels' backward
+    recomputes it instead of keeping its input and output (jparking/kernels/cpu.py).
     """
 
     momentum: float = 0.1
     epsilon: float = 1e-5
     dtype: Any = jnp.float32
     kernels: str = "xla"
+    activation: str | None = None
 
     @nn.compact
     def __call__(self, x: jax.Array, train: bool) -> jax.Array:
@@ -144,8 +155,9 @@ class BatchNorm(nn.Module):
         ra_var = self.variable("batch_stats", "var", lambda: jnp.ones((c,), jnp.float32))
         x32 = x.astype(jnp.float32)
         if not train:
-            return normalize(x32, ra_mean.value, ra_var.value, scale, bias, self.epsilon).astype(self.dtype)
-        y, mean, var = kernel_set(self.kernels).batch_norm_train(x32, scale, bias, self.epsilon)
+            y = normalize(x32, ra_mean.value, ra_var.value, scale, bias, self.epsilon)
+            return ACTIVATIONS[self.activation](y).astype(self.dtype)
+        y, mean, var = kernel_set(self.kernels).batch_norm_train(x32, scale, bias, self.epsilon, self.activation)
         if not self.is_initializing():
             n = math.prod(x.shape[:-1])
             unbiased = var * (n / max(n - 1, 1))
@@ -154,14 +166,14 @@ class BatchNorm(nn.Module):
         return y.astype(self.dtype)
 
 
-def efficientnet_bn(dtype: Any, kernels: str, name: str) -> BatchNorm:
+def efficientnet_bn(dtype: Any, kernels: str, name: str, activation: str | None = None) -> BatchNorm:
     """EfficientNet's BatchNorm: eps 1e-3, PyTorch momentum 0.01 (flax momentum 0.99)."""
-    return BatchNorm(momentum=0.01, epsilon=1e-3, dtype=dtype, kernels=kernels, name=name)
+    return BatchNorm(momentum=0.01, epsilon=1e-3, dtype=dtype, kernels=kernels, activation=activation, name=name)
 
 
-def torch_bn(dtype: Any, kernels: str, name: str) -> BatchNorm:
+def torch_bn(dtype: Any, kernels: str, name: str, activation: str | None = None) -> BatchNorm:
     """Every other BatchNorm: eps 1e-5, PyTorch momentum 0.1 (flax momentum 0.9)."""
-    return BatchNorm(momentum=0.1, epsilon=1e-5, dtype=dtype, kernels=kernels, name=name)
+    return BatchNorm(momentum=0.1, epsilon=1e-5, dtype=dtype, kernels=kernels, activation=activation, name=name)
 
 
 def _bilinear_taps(n_in: int, n_out: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

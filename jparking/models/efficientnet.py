@@ -103,16 +103,15 @@ class MBConvBlock(nn.Module):
         x = x_bhwc
         if sp.expand != 1:
             x = Conv2d(mid, 1, dtype=dt, kernels=kn, name="_expand_conv")(x)
-            x = swish(efficientnet_bn(dt, kn, "_bn0")(x, train))
+            x = efficientnet_bn(dt, kn, "_bn0", "swish")(x, train)
         pad = tf_static_padding(sp.nominal_hw, sp.kernel, sp.stride)
         x = DepthwiseConv2d(sp.kernel, sp.stride, pad, dtype=dt, kernels=kn, name="_depthwise_conv")(x)
-        x = swish(efficientnet_bn(dt, kn, "_bn1")(x, train))
+        x = efficientnet_bn(dt, kn, "_bn1", "swish")(x, train)
         # squeeze-excite on the block input's width × 0.25
         s = jnp.mean(x.astype(jnp.float32), axis=(1, 2), keepdims=True).astype(dt)
         s = swish(Conv2d(sp.se_ch, 1, use_bias=True, dtype=dt, kernels=kn, name="_se_reduce")(s))
         s = Conv2d(mid, 1, use_bias=True, dtype=dt, kernels=kn, name="_se_expand")(s)
-        x = x * jax.nn.sigmoid(s)
-        x = Conv2d(sp.out_ch, 1, dtype=dt, kernels=kn, name="_project_conv")(x)
+        x = Conv2d(sp.out_ch, 1, dtype=dt, kernels=kn, name="_project_conv")(x, gate=jax.nn.sigmoid(s))
         x = efficientnet_bn(dt, kn, "_bn2")(x, train)
         if sp.stride == 1 and sp.in_ch == sp.out_ch:
             if train and self.drop_rate > 0:
@@ -143,7 +142,7 @@ class EfficientNet(nn.Module):
         stem, blocks, s8_last, nominal = self.specs
         dt, kn = self.dtype, self.kernels
         x = Conv2d(stem, 3, 2, tf_static_padding(nominal, 3, 2), dtype=dt, kernels=kn, name="_conv_stem")(images_bhwc)
-        x = swish(efficientnet_bn(dt, kn, "_bn0")(x, train))
+        x = efficientnet_bn(dt, kn, "_bn0", "swish")(x, train)
         s8 = None
         for idx, spec in enumerate(blocks):
             rate = self.drop_connect_rate * idx / len(blocks)

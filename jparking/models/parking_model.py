@@ -79,7 +79,7 @@ class BevSegHead(nn.Module):
     def __call__(self, bev_bxyc: jax.Array, train: bool) -> jax.Array:
         dt, kn = self.dtype, self.kernels
         x = Conv2d(self.hidden, 3, 1, torch_padding(3), dtype=dt, kernels=kn, name="conv1")(bev_bxyc)
-        x = nn.relu(torch_bn(dt, kn, "bn1")(x, train))
+        x = torch_bn(dt, kn, "bn1", "relu")(x, train)
         return Conv2d(self.classes, 1, use_bias=True, dtype=dt, kernels=kn, name="conv2")(x).astype(jnp.float32)
 
 

@@ -29,6 +29,7 @@ from jparking.data.reader import scan_split
 from jparking.eval.bev_seg import plot_bev_seg
 from jparking.eval.open_loop import greedy_open_loop
 from jparking.eval.metrics import BEV_CLASSES, bev_confusion, bev_seg_metrics, mean_metrics, open_loop_metrics
+from jparking.hostmem import release_free_memory
 from jparking.kernels import resolve_config
 from jparking.models import ParkingModel, make_plan_fn
 from jparking.sim.bev_map import BevGrid
@@ -399,8 +400,14 @@ def train_and_evaluate(cfg: Config, workdir: str | Path, data_dir: str | None = 
     test_delay()  # before the first step
     try:
         with _StopFlag() as stop:
+            compiled = False
             while step < total:
-                state, metrics = train_step(state, feed.next())
+                batch = feed.next()
+                if not compiled:  # compile first, then hand the compiler's memory back (hostmem)
+                    train_step.lower(state, batch).compile()
+                    release_free_memory()
+                    compiled = True
+                state, metrics = train_step(state, batch)
                 feed.fill()  # the next batches' reading and transfer overlap this step
                 if wait_each_step:
                     jax.block_until_ready(metrics["loss"])

@@ -82,20 +82,41 @@ def test_pointwise_conv():
     _check_vjp(cpu.pointwise_conv, xla.pointwise_conv, (x, w), rng)
 
 
-def test_batch_norm_train():
-    """Training BatchNorm's hand-written backward against autodiff of the two-pass formula,
-    with cotangents on y and on the mean and variance outputs."""
+def test_gated_pointwise_conv():
+    """The gated 1×1 convolution's backward (no x · gate formed) against autodiff of
+    pointwise_conv(x · gate, w), gradients for x, the gate and the kernel."""
+    rng = np.random.default_rng(5)
+    x = jnp.asarray(rng.normal(size=(3, 5, 4, 6)), jnp.float32)
+    gate = jnp.asarray(rng.uniform(size=(3, 1, 1, 6)), jnp.float32)
+    w = jnp.asarray(rng.normal(size=(6, 4)), jnp.float32)
+    _check_vjp(cpu.gated_pointwise_conv, xla.gated_pointwise_conv, (x, gate, w), rng)
+    np.testing.assert_allclose(cpu.gated_pointwise_conv(x, gate, w),
+                               np.einsum("bhwi,io->bhwo", np.asarray(x) * np.asarray(gate), np.asarray(w)),
+                               rtol=1e-5, atol=1e-5)
+
+
+@pytest.mark.parametrize("activation", [None, "relu", "swish"])
+@pytest.mark.parametrize("loc", [1.5, 40.0])  # 40: a mean 20 standard deviations from zero
+def test_batch_norm_train(activation, loc):
+    """Training BatchNorm (and the activation that follows it) with its hand-written backward
+    against autodiff of the two-pass formula, with cotangents on the output and on the mean and
+    variance outputs; the forward against the formula written out here. The backward expands
+    x − mean (Σg·x − mean·Σg), so an input far from zero mean is checked too."""
     rng = np.random.default_rng(4)
-    x = jnp.asarray(rng.normal(1.5, 2.0, size=(2, 6, 5, 7)), jnp.float32)
+    x = jnp.asarray(rng.normal(loc, 2.0, size=(2, 6, 5, 7)), jnp.float32)
     scale = jnp.asarray(rng.normal(1.0, 0.3, size=(7,)), jnp.float32)
     bias = jnp.asarray(rng.normal(size=(7,)), jnp.float32)
-    _check_vjp(lambda a, sc, b: cpu.batch_norm_train(a, sc, b, 1e-3),
-               lambda a, sc, b: xla.batch_norm_train(a, sc, b, 1e-3), (x, scale, bias), rng, rtol=1e-4)
+    _check_vjp(lambda a, sc, b: cpu.batch_norm_train(a, sc, b, 1e-3, activation),
+               lambda a, sc, b: xla.batch_norm_train(a, sc, b, 1e-3, activation), (x, scale, bias), rng, rtol=1e-4)
+    xs = np.asarray(x, np.float64)
+    y = (xs - xs.mean((0, 1, 2))) / np.sqrt(xs.var((0, 1, 2)) + 1e-3) * np.asarray(scale) + np.asarray(bias)
+    want = {None: y, "relu": np.maximum(y, 0), "swish": y / (1 + np.exp(-y))}[activation]
+    np.testing.assert_allclose(cpu.batch_norm_train(x, scale, bias, 1e-3, activation)[0], want, rtol=1e-4, atol=1e-5)
 
 
 def test_xla_kernels_are_xla_operations_only():
     """Under "xla" nothing has a custom_vjp (GPU/TPU differentiate XLA's own operations); under
-    "cpu" each of the four kernels has its hand-written one."""
+    "cpu" each of the five kernels has its hand-written one."""
     x = jnp.ones((2, 8, 8, 4), jnp.float32)
     w3, w1 = jnp.ones((3, 3, 4, 4), jnp.float32), jnp.ones((4, 4), jnp.float32)
     wd, sc = jnp.ones((3, 3, 4), jnp.float32), jnp.ones((4,), jnp.float32)
@@ -103,9 +124,10 @@ def test_xla_kernels_are_xla_operations_only():
     def loss(ops, a):
         y = ops.conv2d(a, w3, 2, ((1, 1), (1, 1)), 1)
         y = ops.depthwise_conv(ops.pointwise_conv(y, w1), wd, 1, ((1, 1), (1, 1)))
-        return jnp.sum(ops.batch_norm_train(y, sc, sc, 1e-5)[0] ** 2)
+        y = ops.gated_pointwise_conv(y, sc.reshape(1, 1, 1, 4), w1)
+        return jnp.sum(ops.batch_norm_train(y, sc, sc, 1e-5, "swish")[0] ** 2)
 
-    for name, custom in (("xla", 0), ("cpu", 4)):
+    for name, custom in (("xla", 0), ("cpu", 5)):
         jaxpr = str(jax.make_jaxpr(lambda a: loss(kernel_set(name), a))(x))
         assert jaxpr.count("custom_vjp_call") == custom, name
 
