@@ -69,7 +69,7 @@ def test_bad_setting_names_the_variable():
     assert "JPARKING_HOST_MALLOC='huge'" in out.stderr and "'keep'" in out.stderr
 
 
-RELEASE = f"""
+RELEASE = """
 import ctypes, json
 from jparking.hostmem import keep_freed_memory, release_free_memory
 keep_freed_memory()
@@ -87,7 +87,7 @@ for p in blocks:
     libc.free(p)
 kept = rss()
 released = release_free_memory()
-print(json.dumps({{"base": base, "kept": kept, "after": rss(), "released": released}}))
+print(json.dumps({"base": base, "kept": kept, "after": rss(), "released": released}))
 """
 
 
