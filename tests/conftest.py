@@ -10,6 +10,10 @@ import pytest
 os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", "/tmp/jparking-test-xla-cache")
 os.chdir(Path(__file__).parent.parent)  # configs/ paths are relative to the repository root
 
+from tests import _xla  # noqa: E402
+
+_xla.install()  # before JAX starts its backend; the subprocesses inherit it
+
 from jparking.hostmem import keep_freed_memory  # noqa: E402
 
 keep_freed_memory()  # as the entry points do: jitted steps reuse their buffers

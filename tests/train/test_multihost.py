@@ -20,6 +20,7 @@ import numpy as np
 import pytest
 
 from jparking.train.checkpoint import load_for_inference
+from tests._xla import OPT_FLAGS
 
 REPO = Path(__file__).resolve().parents[2]
 # 47 training samples in batches of 8: 5 steps an epoch, so step 5 ends epoch 1 with a validation
@@ -29,7 +30,7 @@ SETS = ["data.num_workers=0", "train.batch_size=8", "train.epochs=2", "train.log
         "train.schedule=constant", "train.learning_rate=3e-3", "train.optimizer=sgd",
         "train.val_greedy_samples=2", "train.barrier_timeout_s=400"]
 TIMEOUT = 600
-DELAY_S = 10  # process 1 starts its steps, its validation and each save this late
+DELAY_S = 5  # process 1 starts its steps, its validation and each save this late
 # Nothing from JAX's C++ runtime giving up on a peer
 ABORTS = ("Check failed", "Fatal Python error", "terminate called", "detected fatal errors", "Aborted")
 
@@ -50,7 +51,7 @@ def _cmd(workdir, data, max_steps, extra=()):
 
 def _env(**extra):
     env = dict(os.environ, JAX_PLATFORMS="cpu", **extra)
-    env.pop("XLA_FLAGS", None)  # one CPU device per process
+    env["XLA_FLAGS"] = OPT_FLAGS  # one CPU device per process
     return env
 
 

@@ -21,6 +21,7 @@ from jparking.train.checkpoint import load_for_inference
 from jparking.train.optim import make_schedule
 
 from tests._datasets import write_small_dataset
+from tests._xla import flags_with_devices
 
 REPO = Path(__file__).resolve().parents[2]
 TINY = str(REPO / "configs" / "tiny.yaml")
@@ -119,7 +120,7 @@ def test_sigkill_resume_is_exact(tmp_path, small_dataset):
 def test_four_devices_match_one(tmp_path, small_dataset):
     losses = {}
     for n in (1, 4):
-        env = dict(os.environ, XLA_FLAGS=f"--xla_force_host_platform_device_count={n}")
+        env = dict(os.environ, XLA_FLAGS=flags_with_devices(n))
         wd = tmp_path / f"dev{n}"
         _train(wd, small_dataset, "train.epochs=1", env=env, max_steps=1)
         losses[n] = _records(wd)[0]["loss"]
@@ -133,7 +134,7 @@ def test_bad_flags_and_configs(tmp_path, small_dataset):
     assert r.returncode == 2 and "unknown key(s) ['bogus']" in r.stderr
     r = _train(tmp_path / "c", tmp_path / "nowhere", "data.source=directory", check=False)
     assert r.returncode == 1 and "no dataset" in r.stderr
-    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=3")
+    env = dict(os.environ, XLA_FLAGS=flags_with_devices(3))
     r = _train(tmp_path / "d", small_dataset, env=env, check=False)
     assert r.returncode == 1 and "expected a multiple of the 3 devices" in r.stderr
     r = subprocess.run([sys.executable, str(REPO / "train.py"), "--config", TINY, "--workdir", str(tmp_path / "e"),
