@@ -20,7 +20,6 @@ import numpy as np
 import pytest
 
 from jparking.train.checkpoint import load_for_inference
-from tests._xla import OPT_FLAGS
 
 REPO = Path(__file__).resolve().parents[2]
 # 47 training samples in batches of 8: 5 steps an epoch, so step 5 ends epoch 1 with a validation
@@ -51,7 +50,10 @@ def _cmd(workdir, data, max_steps, extra=()):
 
 def _env(**extra):
     env = dict(os.environ, JAX_PLATFORMS="cpu", **extra)
-    env["XLA_FLAGS"] = OPT_FLAGS  # one CPU device per process
+    # One CPU device per process, at XLA's default optimisation level: at the test session's level
+    # 1 (tests/_xla.py) the two-process gradients came out 2.5e-4 apart (relative norm) from one
+    # process's at the first step of epoch 2, ten times this test's tolerance after step 8.
+    env.pop("XLA_FLAGS", None)
     return env
 
 
