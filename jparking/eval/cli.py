@@ -6,6 +6,7 @@
     jparking-evaluate --planner expert --episodes 30 --out runs/eval_expert   # no run needed
     jparking-evaluate --workdir runs/NAME --set eval.clip_plan_at_target=false --out DIR
     jparking-evaluate --workdir runs/NAME --blind-check sky --out DIR   # + the same episodes blind
+    jparking-evaluate --workdir runs/NAME --split val --out DIR         # validation worlds: choose here
     jparking-evaluate --workdir runs/NAME --ablate blank --out DIR      # the blind figures alone
     jparking-evaluate --workdir runs/NAME --camera-config RIG.json --out DIR   # another car's cameras
     jparking-evaluate --workdir runs/NAME --camera-config MOVED.json --calibration NOMINAL.json --out DIR
@@ -36,6 +37,10 @@ def parse_args(argv=None) -> tuple[argparse.ArgumentParser, argparse.Namespace]:
     p.add_argument("--episodes", type=int, help="closed-loop episodes (default: eval.episodes)")
     p.add_argument("--scenes", help="comma-separated scene types, e.g. A,B,C (default: sim.scenes)")
     p.add_argument("--seed", type=int, help="seed of the first held-out world (default: eval.seed)")
+    p.add_argument("--split", default="test", choices=("test", "val"),
+                   help="the generator's seed space the worlds come from: test (held-out, the figures "
+                        "to report) or val (validation worlds, to compare recipes and settings on "
+                        "without touching the worlds the figures are reported on)")
     p.add_argument("--open-loop", action="store_true", help="also L2/Hausdorff/Fourier on the validation split")
     p.add_argument("--ablate", choices=("blank", "sky"),
                    help="evaluate with the cameras ablated: blank (black images) or sky (every camera "
@@ -115,7 +120,7 @@ def _main(args) -> int:
                             checkpoint=args.checkpoint if args.planner == "model" else None,
                             gif_episodes=args.gif_episodes, progress=not args.no_progress,
                             meta={"config": args.config or (f"{args.workdir}/config.yaml" if args.workdir else path)},
-                            ablation=args.ablate or "none", blind_check=args.blind_check)
+                            ablation=args.ablate or "none", blind_check=args.blind_check, split=args.split)
     fmt = lambda v, d=1: "–" if v is None else f"{v:.{d}f}"
     ci = lambda v: "" if v is None else f" [{v[0]:.1f}, {v[1]:.1f}]"
 

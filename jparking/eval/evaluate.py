@@ -159,7 +159,7 @@ def run_evaluation(cfg: Config, planner_kind: str, variables, out_dir: str | Pat
         if not data_dir:
             raise UserError("--open-loop needs the dataset (data.data_dir or <workdir>/data)")
         ol = open_loop_evaluation(cfg, ModelPlanner(cfg, variables, MODEL_CHUNK), data_dir)
-    info = {"planner": planner_kind, "checkpoint": checkpoint, "seed": specs[0].seed,
+    info = {"planner": planner_kind, "checkpoint": checkpoint, "seed": specs[0].seed, "split": split,
             "episodes": len(specs), "scenes": ",".join(sorted({s.scene_type for s in specs})),
             "timeout_s": cfg.eval.timeout_s, "ablation": ablation, "blind_check": blind_check,
             "rig": cfg.sim.camera_config or "the reference car's rig (built in)",

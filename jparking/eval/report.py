@@ -110,7 +110,7 @@ def markdown(report: dict) -> str:
     open-loop metrics, the blind Table I and sighted − blind when present)."""
     meta = report["meta"]
     lines = [f"# Closed-loop evaluation: {meta.get('planner', '?')} planner", ""]
-    for key in ("checkpoint", "config", "seed", "episodes", "scenes", "timeout_s", "rig", "calibration"):
+    for key in ("checkpoint", "config", "split", "seed", "episodes", "scenes", "timeout_s", "rig", "calibration"):
         if meta.get(key) is not None:
             lines.append(f"- {key}: {meta[key]}")
     ablation = meta.get("ablation") or "none"

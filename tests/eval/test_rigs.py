@@ -57,3 +57,19 @@ def test_bad_rig_flags_are_clear_errors(tmp_path, capsys):
     rc = evaluate.main(["--planner", "expert", "--config", "configs/tiny.yaml", "--camera-config",
                         str(tmp_path / "none.json"), "--out", str(tmp_path / "o")])
     assert rc == 2 and "none.json: camera config not found" in capsys.readouterr().err
+
+
+def test_split_val_evaluates_validation_worlds_and_says_so(tmp_path):
+    from jparking.sim.generate import SPLITS
+
+    seeds = {}
+    for split in ("test", "val"):
+        out = tmp_path / split
+        rc = evaluate.main(["--planner", "expert", "--config", "configs/tiny.yaml", "--episodes", "2",
+                            "--split", split, "--gif-episodes", "0", "--no-progress", "--out", str(out)])
+        assert rc == 0
+        report = json.loads((out / "report.json").read_text())
+        assert report["meta"]["split"] == split and f"- split: {split}" in (out / "report.md").read_text()
+        seeds[split] = [e["scene_seed"] for e in report["episodes"]]
+        assert all(s % 4 == SPLITS[split] for s in seeds[split])  # the split's own seed space
+    assert not set(seeds["test"]) & set(seeds["val"])
