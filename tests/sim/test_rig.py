@@ -65,6 +65,11 @@ def test_the_shipped_rig_of_another_car_loads():
                                [-1.0, 0.0], atol=1e-9)
 
 
+def test_the_shipped_reference_rig_is_the_built_in_one():
+    # configs/rigs/reference.json is the nominal calibration to hand evaluate.py --calibration
+    assert geometry.load_camera_config("configs/rigs/reference.json") == geometry.load_camera_config("")
+
+
 def test_an_exact_perturbation_moves_and_turns_every_camera_by_the_amounts_asked():
     base = geometry.REFERENCE_CAMERA_CONFIG
     moved = rig.perturb_rig(base, np.random.default_rng(3), move_m=0.05, tilt_deg=2.0, fov_deg=1.5, exact=True)
