@@ -69,7 +69,7 @@ def paired_rates(rows_a: Sequence[dict], rows_b: Sequence[dict], name_a: str = "
                 parts.append(f"{len(only)} only in {where} (first: {_describe(only[0])})")
         raise UserError(f"{where_a} and {where_b} do not hold the same episodes ({len(a)} and {len(b)} "
                          f"episodes; {'; '.join(parts)}): a paired comparison needs the same episodes — "
-                         "evaluate both with the same --episodes, --scenes and --seed")
+                         "evaluate both with the same --episodes, --scenes, --seed and --split")
     keys = sorted(a)
 
     def group(sel: list[tuple]) -> dict:
