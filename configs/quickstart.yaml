@@ -32,16 +32,18 @@ model:
   tf_de_heads: 4
   tf_de_layers: 2
   tf_de_ff: 256
-  # The target as the parked car's rectangle (heading included), not the reference's square
-  # around the point: with the square, this small model ended ~45% of scene-A episodes in the
-  # slot but more than 10 degrees askew; knowing the slot's heading removes most of those
-  # (60 held-out episodes, same data: PSR 35% with the square after 8 epochs, 62% with the
-  # rectangle after 6; the plan clipped at the target, eval.clip_plan_at_target, in both).
-  target_shape: oriented
+  # The target as the reference gives it: a square around the slot's centre, no heading, so the
+  # slot's heading and its neighbours can only come from the cameras. Measured (docs/dagger.md,
+  # 150 held-out episodes, one closed-loop round each): this square parks 60.7% sighted and
+  # 49.3% blind (cameras at the sky), +11.3 points [+2.6, +19.7]; jparking's option
+  # `oriented` (the parked car's rectangle, heading included) parked 55-74% in the runs there,
+  # but as often blind as sighted: with the heading given, the network planned from the target
+  # alone. Its failures are mostly headings: ~1/5 of episodes end in the slot >10° askew (PVR).
+  target_shape: square
   # The auxiliary BEV segmentation head on the simulator's bev_gt maps (README); off here. Measured
-  # (docs/dagger.md, 150 held-out episodes): with this oriented target it changes nothing (74.0%
-  # sighted, 76.0% blind); with target_shape: square it makes the policy use its cameras (50.0%
-  # sighted, 34.0% blind) but parks 10 points worse than the square target without it. To try it:
+  # (docs/dagger.md, 150 held-out episodes): with the oriented target it changes nothing (74.0%
+  # sighted, 76.0% blind); with this square target the policy leans on its cameras harder (50.0%
+  # sighted, 34.0% blind; 47.3 / 34.7 with three times the lots) but parked no better. To try it:
   # bev_seg_head: true           (and train.bev_seg_weight below)
 train:
   epochs: 6
