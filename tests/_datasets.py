@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import hashlib
 import json
 from pathlib import Path
 
@@ -11,6 +12,12 @@ import numpy as np
 from jparking import geometry
 
 CAM_W, CAM_H = 48, 27
+
+
+def digest(root: Path) -> dict[str, str]:
+    """SHA-256 of every file under `root`, by its path relative to `root`."""
+    return {str(p.relative_to(root)): hashlib.sha256(p.read_bytes()).hexdigest()
+            for p in sorted(root.rglob("*")) if p.is_file()}
 
 
 def write_task(root: Path, split: str, scene: str, task: str, poses_deg: np.ndarray,

@@ -270,7 +270,8 @@ def task_folder_of(spec: TaskSpec) -> Path | None:
 def generate_dataset(out_dir, train_tasks: int, val_tasks: int, seed: int, scenes=("A", "B", "C"),
                      workers: int = 2, sim_cfg: SimConfig | None = None, progress: bool = True,
                      overwrite: bool = False, split_dirs: tuple[str, str] = ("train", "val"),
-                     bev_grid: BevGrid | None = None, shard: tuple[int, int] | None = None) -> list[str]:
+                     bev_grid: BevGrid | None = None, shard: tuple[int, int] | None = None,
+                     on_task=None) -> list[str]:
     """Write `train_tasks` + `val_tasks` tasks under out_dir/train and out_dir/val (the folder
     names `split_dirs`), scene types cycling through `scenes`, over `workers` processes. Returns
     the task folders. A split folder that already holds tasks is an error unless `overwrite`
@@ -281,7 +282,8 @@ def generate_dataset(out_dir, train_tasks: int, val_tasks: int, seed: int, scene
     writing too: the tasks of the shard already complete are kept (a rerun of a killed shard
     goes on where it stopped) unless `overwrite`, which rewrites them; other tasks are never
     touched. Task i draws everything from (seed, split, i), so N shards together write the very
-    bytes one run writes; `check_dataset` tells whether they are all there."""
+    bytes one run writes; `check_dataset` tells whether they are all there. `on_task()`, when
+    given, is called after each task written."""
     sim_cfg = sim_cfg or SimConfig()
     scenes = tuple(scenes)
     bad = [s for s in scenes if s not in SCENE_TYPES]
@@ -315,18 +317,22 @@ def generate_dataset(out_dir, train_tasks: int, val_tasks: int, seed: int, scene
     if progress:
         from tqdm import tqdm
         bar = tqdm(total=len(jobs), desc="tasks", unit="task", file=sys.stderr)
+
+    def finished(folder: str) -> None:
+        results.append(folder)
+        if bar is not None:
+            bar.update()
+        if on_task is not None:
+            on_task()
+
     if workers <= 1 or len(jobs) <= 1:
         for job in jobs:
-            results.append(_run(job))
-            if bar is not None:
-                bar.update()
+            finished(_run(job))
     else:
         ctx = mp.get_context("spawn")  # safe even when the caller has JAX/threads running
         with ctx.Pool(min(workers, len(jobs)), initializer=_worker_init) as pool:
             for r in pool.imap(_run, jobs):
-                results.append(r)
-                if bar is not None:
-                    bar.update()
+                finished(r)
     if bar is not None:
         bar.close()
     return results

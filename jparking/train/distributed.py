@@ -20,7 +20,8 @@ watchdog has said why.
 
 `JPARKING_TEST_DELAY_S` (tests only): a process that has it set sleeps that many seconds
 before its first step, before each validation and before each checkpoint save (`test_delay`),
-so tests can make one process lag the others.
+so tests can make one process lag the others; `JPARKING_TEST_GENERATE_DELAY_S` the same before
+it writes its share of a synthetic dataset.
 """
 
 from __future__ import annotations
@@ -58,15 +59,38 @@ def initialize(coordinator: str | None, num_processes: int | None, process_id: i
         jax.config.update("jax_enable_compilation_cache", False)
 
 
-def test_delay() -> None:
-    """Sleep `JPARKING_TEST_DELAY_S` seconds when set (tests make one process lag this way)."""
-    delay = os.environ.get("JPARKING_TEST_DELAY_S")
+def test_delay(variable: str = "JPARKING_TEST_DELAY_S") -> None:
+    """Sleep `variable` seconds when that environment variable is set (tests make one process
+    lag this way)."""
+    delay = os.environ.get(variable)
     if delay:
         time.sleep(float(delay))
 
 
 class PeerLost(RuntimeError):
     """Another process of a multi-process run stopped taking part (it died or was killed)."""
+
+
+class BarrierTimeout(PeerLost):
+    """Another process did not reach a `barrier` within its time-out (it is late, hung or gone)."""
+
+
+def barrier(name: str, timeout_s: float, waiting_for: str) -> None:
+    """Wait until every process has reached `name`, at most `timeout_s` seconds; a no-op for one
+    process. The wait goes through JAX's coordination service, not a collective: a cross-process
+    collective on CPU sets up gloo on first use and gives up after 30 s, however long the run's
+    time-outs are. `waiting_for` says in the error what the late process was doing."""
+    if jax.process_count() == 1:
+        return
+    from orbax.checkpoint import multihost
+
+    try:
+        multihost.get_barrier_sync_fn()(key=name, timeout_ms=int(timeout_s * 1000))
+    except Exception as e:  # jax's runtime error: DEADLINE_EXCEEDED
+        if "DEADLINE_EXCEEDED" not in str(e):
+            raise
+        raise BarrierTimeout(f"process {jax.process_index()}: waited {timeout_s:g} s (train.barrier_timeout_s) "
+                             f"at '{name}' for {waiting_for}") from None
 
 
 def is_peer_error(e: BaseException) -> bool:

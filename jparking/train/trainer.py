@@ -12,6 +12,7 @@ import collections
 import json
 import logging
 import math
+import shutil
 import signal
 import time
 from pathlib import Path
@@ -26,6 +27,7 @@ from tqdm import tqdm
 from jparking.config import Config, ConfigError, save_config
 from jparking.data.pipeline import eval_batches, make_iterator, make_spec
 from jparking.data.reader import scan_split
+from jparking.errors import UserError
 from jparking.eval.bev_seg import plot_bev_seg
 from jparking.eval.open_loop import greedy_open_loop
 from jparking.eval.metrics import BEV_CLASSES, bev_confusion, bev_seg_metrics, mean_metrics, open_loop_metrics
@@ -35,7 +37,7 @@ from jparking.models import ParkingModel, make_plan_fn
 from jparking.sim.bev_map import BevGrid
 from jparking.train import losses
 from jparking.train.checkpoint import RunCheckpoints
-from jparking.train.distributed import PeerLost, Watchdog, is_peer_error, test_delay
+from jparking.train.distributed import PeerLost, Watchdog, barrier, is_peer_error, test_delay
 from jparking.train.optim import make_optimizer
 from jparking.train.state import TrainState, initial_state
 
@@ -121,11 +123,14 @@ def _data_dir(cfg: Config, workdir: Path, data_dir: str | None) -> Path:
     return workdir / "data"
 
 
-def ensure_dataset(cfg: Config, data_dir: Path) -> None:
+def ensure_dataset(cfg: Config, data_dir: Path, watchdog: Watchdog | None = None) -> None:
     """Generate the synthetic dataset when the config asks for it and the folder holds none.
 
     A generated dataset is marked complete by `<data_dir>/GENERATED.json`; a folder without the
-    mark (an interrupted generation) is generated anew.
+    mark (an interrupted generation) is generated anew. With several processes each writes its
+    shard (`generate_dataset(shard=(k, N))`, the bytes one process would write) into the folder
+    they share, and they meet at coordination-service barriers bounded by
+    `train.barrier_timeout_s` (`distributed.barrier`); `watchdog` hears of every task written.
     """
     marker = data_dir / "GENERATED.json"
     train_dir = data_dir / cfg.data.train_split
@@ -139,19 +144,32 @@ def ensure_dataset(cfg: Config, data_dir: Path) -> None:
         return
     if have and not any(p.is_file() for p in data_dir.rglob("scene.json")):
         return  # a dataset from elsewhere (not the simulator's): use it as it is
-    from jparking.sim.generate import generate_dataset
+    from jparking.sim.generate import check_dataset, generate_dataset
 
-    if jax.process_index() == 0:
-        log.info("generating the synthetic dataset in %s", data_dir)
-        generate_dataset(data_dir, cfg.sim.train_tasks, cfg.sim.val_tasks, cfg.sim.seed, scenes=cfg.sim.scenes,
-                         workers=cfg.sim.workers, sim_cfg=cfg.sim, progress=True, overwrite=have,
-                         split_dirs=(cfg.data.train_split, cfg.data.val_split),
-                         bev_grid=BevGrid.from_model(cfg.model))
+    k, n = jax.process_index(), jax.process_count()
+    splits = (cfg.data.train_split, cfg.data.val_split)
+    args = (cfg.sim.train_tasks, cfg.sim.val_tasks, cfg.sim.seed)
+    timeout = cfg.train.barrier_timeout_s
+    if n > 1 and k == 0 and have:  # begin anew, as one process would (overwrite)
+        for split in splits:
+            shutil.rmtree(data_dir / split, ignore_errors=True)
+    barrier("jparking: dataset folder ready", timeout, f"process 0 to clear {data_dir}")
+    log.info("generating the synthetic dataset in %s%s", data_dir, f" (shard {k} of {n})" if n > 1 else "")
+    test_delay("JPARKING_TEST_GENERATE_DELAY_S")
+    generate_dataset(data_dir, *args, scenes=cfg.sim.scenes, workers=cfg.sim.workers, sim_cfg=cfg.sim,
+                     progress=k == 0, overwrite=have and n == 1, split_dirs=splits,
+                     bev_grid=BevGrid.from_model(cfg.model), shard=(k, n) if n > 1 else None,
+                     on_task=None if watchdog is None else lambda: watchdog.progress("a dataset task written"))
+    barrier("jparking: dataset generated", timeout, f"the other processes to write their shards of {data_dir}")
+    if n > 1:
+        problems = check_dataset(data_dir, *args, scenes=cfg.sim.scenes, split_dirs=splits)
+        if problems:
+            raise UserError(f"process {k}: {data_dir} is not complete after every process wrote its shard "
+                            f"(every process must see the same folder: a shared file system): {problems[0]}"
+                            + (f" (and {len(problems) - 1} more)" if len(problems) > 1 else ""))
+    if k == 0:
         marker.write_text(json.dumps({"train_tasks": cfg.sim.train_tasks, "val_tasks": cfg.sim.val_tasks,
                                       "seed": cfg.sim.seed, "scenes": list(cfg.sim.scenes)}))
-    if jax.process_count() > 1:
-        from jax.experimental import multihost_utils
-        multihost_utils.sync_global_devices("dataset generated")
 
 
 class _StopFlag:
@@ -239,7 +257,7 @@ def train_and_evaluate(cfg: Config, workdir: str | Path, data_dir: str | None = 
 
     # ------------------------------------------------------------------ input
     ddir = _data_dir(cfg, workdir, data_dir)
-    ensure_dataset(cfg, ddir)
+    ensure_dataset(cfg, ddir, watchdog)
     bev_grid = BevGrid.from_model(cfg.model) if cfg.model.bev_seg_head else None  # read bev_gt maps
     train_samples, train_skips = scan_split(ddir, cfg.data.train_split, cfg.data, bev_grid)
     val_split = cfg.data.val_split

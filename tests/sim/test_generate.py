@@ -1,10 +1,8 @@
 """The dataset writer: layout, determinism, the reader's view of it, CLI errors."""
 
-import hashlib
 import json
 import subprocess
 import sys
-from pathlib import Path
 
 import cv2
 import numpy as np
@@ -15,13 +13,9 @@ from jparking.sim.generate import SPLITS, check_dataset, generate_dataset, main,
 from jparking.sim.scene import Scene
 
 from jparking.config import SimConfig
+from tests._datasets import digest
 
 TINY_SIM = SimConfig(render_size=(96, 54))  # as in conftest.py's tiny_dataset
-
-
-def _digest(root: Path) -> dict[str, str]:
-    return {str(p.relative_to(root)): hashlib.sha256(p.read_bytes()).hexdigest()
-            for p in sorted(root.rglob("*")) if p.is_file()}
 
 
 def test_layout(tiny_dataset, tiny_sim):
@@ -77,7 +71,7 @@ def test_same_seed_same_bytes(tiny_dataset, tmp_path):
     """Rewriting the tiny dataset with 2 worker processes gives the very same files."""
     out, _ = tiny_dataset
     generate_dataset(tmp_path, 2, 1, seed=5, scenes=("B", "C"), workers=2, sim_cfg=TINY_SIM, progress=False)
-    assert _digest(tmp_path) == _digest(out)
+    assert digest(tmp_path) == digest(out)
 
 
 def test_reader_reads_every_frame(tiny_dataset):
@@ -162,7 +156,7 @@ def test_shards_write_the_bytes_of_one_run_and_the_check_finds_what_is_missing(t
     generate_dataset(one, **args, workers=1, sim_cfg=TINY_SIM, progress=False)
     for i in range(3):
         generate_dataset(many, **args, workers=1, sim_cfg=TINY_SIM, progress=False, shard=(i, 3))
-    assert _digest(many) == _digest(one)
+    assert digest(many) == digest(one)
     assert check_dataset(many, **args) == []
     assert main(["--out", str(many), "--tasks", "3", "--val-tasks", "2", "--seed", "5", "--scenes", "B,C",
                  "--check"]) == 0
@@ -187,7 +181,7 @@ def test_shards_write_the_bytes_of_one_run_and_the_check_finds_what_is_missing(t
     extra.rmdir()
     written = generate_dataset(many, **args, workers=1, sim_cfg=TINY_SIM, progress=False, shard=(1, 3))
     assert len(written) == 2  # the shard's kept task and the one written again
-    assert _digest(many) == _digest(one)
+    assert digest(many) == digest(one)
     assert check_dataset(many, **args) == []
     # another seed's dataset is not this one
     assert all("another --seed" in p for p in check_dataset(many, 3, 2, 6, ("B", "C")))

@@ -2,7 +2,6 @@
 written as reference-layout tasks, beta-mixing, and a labelling killed mid-way that resumes to the
 same bytes."""
 
-import hashlib
 import json
 import math
 import os
@@ -21,6 +20,7 @@ from jparking.eval.metrics import OUTCOMES
 from jparking.eval.planners import ExpertPlanner, StraightLinePlanner
 from jparking.sim.scene import Scene
 from jparking.train import dagger
+from tests._datasets import digest
 
 REPO = Path(__file__).resolve().parents[2]
 # Low render resolution keeps the labelling fast; the layout is the same at any size.
@@ -30,11 +30,6 @@ SETS = ["sim.render_size=[96, 54]", "dagger.rollout_episodes=3", "dagger.states_
 
 def _cfg(*extra):
     return load_config(REPO / "configs" / "tiny.yaml", [*SETS, *extra])
-
-
-def _digest(root: Path) -> dict[str, str]:
-    return {str(p.relative_to(root)): hashlib.sha256(p.read_bytes()).hexdigest()
-            for p in sorted(root.rglob("*")) if p.is_file()}
 
 
 @pytest.fixture(scope="module")
@@ -152,7 +147,7 @@ def test_killed_labelling_resumes_to_the_same_dataset(rollouts, tmp_path):
             str(tmp_path / "eps.json")]
     env = {**os.environ, "JAX_PLATFORMS": "cpu"}
     subprocess.run(args + [str(tmp_path / "whole")], check=True, env=env, timeout=300)
-    whole = _digest(tmp_path / "whole")
+    whole = digest(tmp_path / "whole")
     assert sum(1 for k in whole if k.endswith("scene.json")) >= 2
 
     killed = tmp_path / "killed"
@@ -165,4 +160,4 @@ def test_killed_labelling_resumes_to_the_same_dataset(rollouts, tmp_path):
     assert 0 < len(list(killed.glob("train/*/*/scene.json"))) < sum(1 for k in whole if k.endswith("scene.json"))
     subprocess.run(args + [str(killed)], check=True, env=env, timeout=300)
     assert not list(killed.rglob("*.partial"))
-    assert _digest(killed) == whole
+    assert digest(killed) == whole

@@ -40,10 +40,13 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-def _cmd(workdir, data, max_steps, extra=()):
+def _cmd(workdir, data, max_steps, extra=(), sets=SETS):
+    """train.py on the tiny config; `data` None: the synthetic dataset in <workdir>/data."""
     cmd = [sys.executable, str(REPO / "train.py"), "--config", str(REPO / "configs/tiny.yaml"),
-           "--workdir", str(workdir), "--data", str(data), "--max-steps", str(max_steps), *extra]
-    for s in SETS:
+           "--workdir", str(workdir), "--max-steps", str(max_steps), *extra]
+    if data is not None:
+        cmd += ["--data", str(data)]
+    for s in sets:
         cmd += ["--set", s]
     return cmd
 
@@ -66,10 +69,11 @@ def _steps_logged(workdir, since: float = 0.0) -> int:
     return max((r["step"] for r in recs if r["time"] >= since), default=0)
 
 
-def _run_two(workdir, data, max_steps, *, delay_s=0, signal_at=None):
+def _run_two(workdir, data, max_steps, *, delay_s=0, signal_at=None, env=None, env0=None, sets=SETS):
     """Both processes to `max_steps`; process 1 lags by `delay_s`. `signal_at = (ready, sig)`
-    sends `sig` to process 1 alone once `ready()` holds. Returns (rcs, outs, t) with `t` the
-    seconds from the signal to process 0's exit."""
+    sends `sig` to process 1 alone once `ready()` holds; `env` adds to both processes'
+    environments, `env0` to process 0's.
+    Returns (rcs, outs, t) with `t` the seconds from the signal to process 0's exit."""
     port = _free_port()
     # Output goes to files, not pipes: waiting on one process while the other fills its pipe
     # would stall that one inside a collective, and with it both.
@@ -78,12 +82,14 @@ def _run_two(workdir, data, max_steps, *, delay_s=0, signal_at=None):
     procs, t_sig = [], None
     try:
         for k, log in enumerate(logs):
-            env = _env(JPARKING_TEST_DELAY_S=str(delay_s)) if k == 1 and delay_s else _env()
+            penv = dict(_env(JPARKING_TEST_DELAY_S=str(delay_s)) if k == 1 and delay_s else _env(), **(env or {}))
+            if k == 0 and env0:
+                penv.update(env0)
             with log.open("w") as f:
                 procs.append(subprocess.Popen(
                     _cmd(workdir, data, max_steps, ["--coordinator", f"127.0.0.1:{port}", "--num-processes", "2",
-                                                    "--process-id", str(k)]),
-                    stdout=f, stderr=subprocess.STDOUT, env=env, cwd=REPO))
+                                                    "--process-id", str(k)], sets),
+                    stdout=f, stderr=subprocess.STDOUT, env=penv, cwd=REPO))
         if signal_at is not None:
             deadline = time.time() + TIMEOUT
             while not signal_at[0]():
@@ -162,3 +168,38 @@ def test_two_processes_match_one(tmp_path, small_dataset):
     assert EPOCH + 2 <= stop < 2 * EPOCH and sorted(p.name for p in latest.iterdir()) == [str(stop)]
     _run_one(one, small_dataset, stop)
     _assert_same(two, one)
+
+
+# The plain synthetic-data path: no --data, the tiny config's own generator settings (smaller
+# renders); XLA settings of the test session, as nothing here is compared with one process.
+GEN_SETS = ["sim.train_tasks=2", "sim.val_tasks=1", "sim.render_size=[192,108]", "sim.workers=1",
+            "train.val_greedy_samples=2", "train.barrier_timeout_s=400"]
+GEN_LAG_S = 35  # past the 30 s after which a first gloo collective gives up
+
+
+@pytest.mark.slow
+def test_two_processes_generate_the_synthetic_dataset_together(tmp_path):
+    """Two processes with a synthetic dataset to write: each writes its shard, process 0 lagging
+    GEN_LAG_S before its own; they wait for each other, the dataset is the one a single process
+    writes, and both train a step."""
+    from jparking.config import load_config
+    from jparking.sim.bev_map import BevGrid
+    from jparking.sim.generate import check_dataset, generate_dataset
+    from tests._datasets import digest
+    from tests._xla import OPT_FLAGS
+
+    two = tmp_path / "two"
+    rcs, outs, _ = _run_two(two, None, 1, sets=GEN_SETS, env={"XLA_FLAGS": OPT_FLAGS},
+                            env0={"JPARKING_TEST_GENERATE_DELAY_S": str(GEN_LAG_S)})
+    assert rcs == [0, 0], "\n".join(o[-3000:] for o in outs)
+    for k, out in enumerate(outs):
+        assert f"generating the synthetic dataset in {two / 'data'} (shard {k} of 2)" in out, out[-3000:]
+    assert (two / "data" / "GENERATED.json").is_file()
+    cfg = load_config(REPO / "configs/tiny.yaml", GEN_SETS)
+    assert check_dataset(two / "data", 2, 1, cfg.sim.seed, cfg.sim.scenes) == []
+    one = tmp_path / "one"
+    generate_dataset(one, 2, 1, cfg.sim.seed, scenes=cfg.sim.scenes, workers=1, sim_cfg=cfg.sim, progress=False,
+                     bev_grid=BevGrid.from_model(cfg.model))
+    written = digest(two / "data")
+    assert written.pop("GENERATED.json") and written == digest(one)
+    assert (two / "checkpoints" / "latest" / "1").is_dir()
