@@ -1,6 +1,7 @@
 """Two real JAX processes on 127.0.0.1 (gloo collectives) train like one process, also when one
 lags the other; when one is killed the other reports it and exits, a restart resumes, and
-SIGTERM to one of them stops both at one saved step.
+SIGTERM to one of them stops both at one saved step. With no dataset given they write the
+synthetic one together, each its shard, also when one starts its shard late.
 
 Every wait is bounded: a hung peer fails the test, and the launcher SIGKILLs its own workers by
 pid (JAX catches SIGTERM).
