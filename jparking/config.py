@@ -204,8 +204,9 @@ class ModelConfig:
     dtype: Literal["float32", "bfloat16"] = "float32"
     # Kernels of every convolution and BatchNorm (jparking/kernels): "xla", XLA's own
     # operations (GPU, TPU); "cpu", hand-written backward passes and a shifted-slice depthwise
-    # convolution, several times faster on XLA's CPU backend; "auto", "cpu" on the CPU backend and
-    # "xla" on any other, resolved when a run starts and written resolved into its config.yaml.
+    # convolution, several times faster on XLA's CPU backend; "auto", "cpu" on the CPU backend
+    # with one device per process and "xla" otherwise, resolved when a run starts and written
+    # resolved into its config.yaml.
     # Same results to float rounding; the parameters do not depend on it.
     kernels: Literal["auto", "xla", "cpu"] = "auto"
     # An auxiliary BEV segmentation head (jparking's, not the reference's: off keeps its network

@@ -6,7 +6,8 @@ config field, `model.kernels`:
 - "cpu" (`cpu.py`): the same functions with hand-written backward passes (and a shifted-slice
   depthwise convolution) for XLA's CPU backend, where autodiff of XLA's own is several times
   slower (benchmarks/README.md).
-- "auto": "cpu" on the CPU backend, "xla" on any other. `resolve` turns it into one of the two;
+- "auto": "cpu" on the CPU backend with one device in the process, "xla" otherwise (any other
+  backend, or several CPU devices in one process; see `resolve`). `resolve` turns it into one of the two;
   a training run does that once, before it writes its config.yaml, so the file records the
   kernels the run used.
 
@@ -56,12 +57,18 @@ def kernel_set(kernels: str) -> KernelSet:
 
 
 def resolve(kernels: str) -> str:
-    """"auto" -> "cpu" on the CPU backend and "xla" on any other; "xla" and "cpu" unchanged.
+    """"auto" -> "cpu" on the CPU backend with one local device, "xla" otherwise; "xla" and
+    "cpu" unchanged.
 
-    Asks JAX for its default backend, which initialises it: in a multi-process run call this
+    Several CPU devices in one process (`--xla_force_host_platform_device_count`) take "xla":
+    the hand-written backward passes reduce over the batch inside loops, and a batch sharded
+    over the devices puts an all-reduce in each loop; XLA's CPU runtime ran two such loops in
+    different orders on different devices, and the first step of the tiny config on 4 devices
+    and 2 cores aborted at a 40-s collective time-out in 2 of 4 runs (0 of 4 with "xla", jax
+    0.10.2). Asks JAX for its backend, which initialises it: in a multi-process run call this
     after `jax.distributed.initialize`."""
     if kernels == "auto":
-        return "cpu" if jax.default_backend() == "cpu" else "xla"
+        return "cpu" if jax.default_backend() == "cpu" and jax.local_device_count() == 1 else "xla"
     kernel_set(kernels)  # a bad name fails here, with the names it could be
     return kernels
 

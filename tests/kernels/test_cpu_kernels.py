@@ -174,9 +174,10 @@ def tiny_model_inputs():
 
 
 def test_auto_is_resolved_once_and_written(tmp_path):
-    """"auto" is this backend's set; a run's config (`resolve_config`, as train_and_evaluate
-    writes it) records the resolved name, which loads back unchanged."""
-    want = "cpu" if jax.default_backend() == "cpu" else "xla"
+    """"auto" is this backend's set ("xla" with several CPU devices in one process); a run's
+    config (`resolve_config`, as train_and_evaluate writes it) records the resolved name, which
+    loads back unchanged."""
+    want = "cpu" if jax.default_backend() == "cpu" and jax.local_device_count() == 1 else "xla"
     assert resolve("auto") == want and resolve("xla") == "xla" and resolve("cpu") == "cpu"
     cfg = load_config("configs/tiny.yaml")
     assert cfg.model.kernels == "auto"

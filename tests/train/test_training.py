@@ -124,6 +124,8 @@ def test_four_devices_match_one(tmp_path, small_dataset):
         wd = tmp_path / f"dev{n}"
         _train(wd, small_dataset, "train.epochs=1", env=env, max_steps=1)
         losses[n] = _records(wd)[0]["loss"]
+        # "auto" kernels: XLA's own with several CPU devices in the process (jparking/kernels)
+        assert load_config(wd / "config.yaml").model.kernels == ("cpu" if n == 1 and jax.default_backend() == "cpu" else "xla")
     assert abs(losses[1] - losses[4]) <= 1e-5, losses
 
 
