@@ -150,14 +150,14 @@ def ensure_dataset(cfg: Config, data_dir: Path, watchdog: Watchdog | None = None
     splits = (cfg.data.train_split, cfg.data.val_split)
     args = (cfg.sim.train_tasks, cfg.sim.val_tasks, cfg.sim.seed)
     timeout = cfg.train.barrier_timeout_s
-    if n > 1 and k == 0 and have:  # begin anew, as one process would (overwrite)
+    if k == 0 and have:  # an interrupted generation: begin anew
         for split in splits:
             shutil.rmtree(data_dir / split, ignore_errors=True)
     barrier("jparking: dataset folder ready", timeout, f"process 0 to clear {data_dir}")
     log.info("generating the synthetic dataset in %s%s", data_dir, f" (shard {k} of {n})" if n > 1 else "")
     test_delay("JPARKING_TEST_GENERATE_DELAY_S")
     generate_dataset(data_dir, *args, scenes=cfg.sim.scenes, workers=cfg.sim.workers, sim_cfg=cfg.sim,
-                     progress=k == 0, overwrite=have and n == 1, split_dirs=splits,
+                     progress=k == 0, split_dirs=splits,
                      bev_grid=BevGrid.from_model(cfg.model), shard=(k, n) if n > 1 else None,
                      on_task=None if watchdog is None else lambda: watchdog.progress("a dataset task written"))
     barrier("jparking: dataset generated", timeout, f"the other processes to write their shards of {data_dir}")
