@@ -299,6 +299,16 @@ class TrainConfig:
     seed: int = 16
     # Validation samples scored with free-running greedy decoding (0: all).
     val_greedy_samples: int = 64
+    # Soft token labels (docs/design.md §4.7): in training each coordinate target is scored
+    # against (1 − mix)·one-hot + mix·(a Gaussian of σ = token_label_sigma bins around it; a bin
+    # is 2 cm for x and y with the reference's tokens). σ = 0: the reference's one-hot
+    # cross-entropy. Validation's loss is the plain cross-entropy either way.
+    token_label_sigma: float = 0.0
+    token_label_mix: float = 0.5
+    # Input-token noise (docs/design.md §4.7): in training the decoder reads each coordinate
+    # token moved by round(σ·N(0, 1)) bins, σ = this, and is scored against the exact targets
+    # (0: off, the reference's teacher forcing).
+    token_input_noise: float = 0.0
     # Weight of the BEV segmentation loss added to the token loss (model.bev_seg_head; 0 for
     # the reference's recipe, which has no such head).
     bev_seg_weight: float = 0.0
@@ -325,7 +335,9 @@ class TrainConfig:
             _fail(self, "learning_rate", self.learning_rate, "a positive number")
         if self.weight_decay < 0 or self.grad_clip_norm < 0:
             _fail(self, "weight_decay", (self.weight_decay, self.grad_clip_norm), "non-negative numbers")
-        _nonnegative(self, "bev_seg_weight")
+        _nonnegative(self, "bev_seg_weight", "token_label_sigma", "token_input_noise")
+        if not 0 < self.token_label_mix <= 1:
+            _fail(self, "token_label_mix", self.token_label_mix, "a number in (0, 1]")
         if not all(w > 0 for w in self.bev_seg_class_weights):
             _fail(self, "bev_seg_class_weights", self.bev_seg_class_weights, "three positive weights")
 

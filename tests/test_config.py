@@ -160,6 +160,8 @@ def test_parkinge2e_process_dim_is_width_height(tmp_path):
     ("train: {bev_seg_weight: 0.5}", r"model.bev_seg_head = false with train.bev_seg_weight = 0.5"),
     ("train: {bev_seg_class_weights: [1, 0, 2]}", r"train.bev_seg_class_weights = \(1.0, 0.0, 2.0\): expected three positive"),
     ("sim: {write_bev_gt: 1}", r"sim.write_bev_gt = 1: expected true or false"),
+    ("train: {token_label_sigma: -1}", r"train.token_label_sigma = -1.0: expected a non-negative"),
+    ("train: {token_label_mix: 0}", r"train.token_label_mix = 0.0: expected a number in \(0, 1\]"),
 ])
 def test_bad_values_name_key(tmp_path, text, match):
     p = tmp_path / "c.yaml"

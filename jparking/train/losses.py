@@ -2,7 +2,12 @@
 
 Token loss: the decoder reads tokens[:, :-1] (T−1 = 62 positions); logits at the first T−2 = 61
 positions are scored against tokens[:, 1:-1] with cross-entropy averaged over non-PAD targets
-(PyTorch `CrossEntropyLoss(ignore_index=PAD)`). GRU loss: mean squared error of the 30 points
+(PyTorch `CrossEntropyLoss(ignore_index=PAD)`). With `train.token_label_sigma` = σ > 0 the
+training objective scores each coordinate target t against (1 − ε)·one-hot(t) + ε·g instead of
+the one-hot, g a Gaussian over the coordinate bins, g(k) ∝ exp(−(k − t)² / 2σ²) for
+k < token_nums (0 elsewhere), ε = `train.token_label_mix`: a plan a bin off then costs less than
+one metres away. Special targets (EOS) stay one-hot, and validation reports the plain
+cross-entropy either way. GRU loss: mean squared error of the 30 points
 against the ground truth (padded by repeating the last point).
 
 BEV segmentation loss (`model.bev_seg_head`): cross-entropy of the head's per-cell logits against
@@ -21,15 +26,44 @@ from jparking.config import Config
 from jparking.tokens import detokenize
 
 
-def per_sample_loss(cfg: Config, out: dict, batch: dict) -> tuple[jax.Array, jax.Array]:
-    """(loss sum (B,), weight (B,)): per-sample summed loss and its count of scored items."""
+def soft_token_targets(target: jax.Array, vocab: int, token_nums: int, sigma: float,
+                       mix: float = 1.0) -> jax.Array:
+    """(..., vocab) target distributions: for a coordinate target (< token_nums) the one-hot
+    mixed with weight `mix` of a Gaussian of σ bins over the coordinate bins around it, for a
+    special token its one-hot."""
+    bins = jnp.arange(vocab)
+    dist = (bins - target[..., None]).astype(jnp.float32)
+    gauss = jnp.where(bins < token_nums, jnp.exp(-0.5 * jnp.square(dist / sigma)), 0.0)
+    gauss = gauss / jnp.sum(gauss, axis=-1, keepdims=True)
+    hot = jax.nn.one_hot(target, vocab)
+    return jnp.where((target < token_nums)[..., None], (1.0 - mix) * hot + mix * gauss, hot)
+
+
+def perturb_input_tokens(tokens: jax.Array, key: jax.Array, sigma: float, token_nums: int) -> jax.Array:
+    """The decoder's input tokens with every coordinate token moved by round(σ·N(0, 1)) bins
+    (clipped to the coordinate bins); special tokens unchanged. Training on such inputs against
+    the exact targets teaches the decoder to steer a slightly wrong prefix back to the path, as
+    it must when it reads its own greedy tokens."""
+    shift = jnp.round(sigma * jax.random.normal(key, tokens.shape)).astype(tokens.dtype)
+    moved = jnp.clip(tokens + shift, 0, token_nums - 1)
+    return jnp.where(tokens < token_nums, moved, tokens)
+
+
+def per_sample_loss(cfg: Config, out: dict, batch: dict, label_sigma: float = 0.0,
+                    label_mix: float = 1.0) -> tuple[jax.Array, jax.Array]:
+    """(loss sum (B,), weight (B,)): per-sample summed loss and its count of scored items;
+    `label_sigma` > 0 scores coordinate tokens against `soft_token_targets`."""
     if cfg.model.decoder_method == "gru":
         se = jnp.sum(jnp.square(out["points"].astype(jnp.float32) - batch["points"]), axis=(1, 2))
         n = out["points"].shape[1] * out["points"].shape[2]
         return se, jnp.full(se.shape, n, jnp.float32)
     target = batch["tokens"][:, 1:-1]
     logits = out["logits"][:, : target.shape[1]].astype(jnp.float32)
-    ce = optax.softmax_cross_entropy_with_integer_labels(logits, target)
+    if label_sigma > 0:
+        soft = soft_token_targets(target, logits.shape[-1], cfg.data.token_nums, label_sigma, label_mix)
+        ce = optax.softmax_cross_entropy(logits, soft)
+    else:
+        ce = optax.softmax_cross_entropy_with_integer_labels(logits, target)
     keep = (target != cfg.data.pad).astype(jnp.float32)
     return jnp.sum(ce * keep, axis=1), jnp.sum(keep, axis=1)
 
@@ -43,8 +77,9 @@ def bev_seg_per_sample(cfg: Config, out: dict, batch: dict) -> tuple[jax.Array, 
 
 
 def loss_terms(cfg: Config, out: dict, batch: dict) -> dict[str, jax.Array]:
-    """{'loss': the objective, and with the BEV head 'bev_seg_loss' (unweighted by bev_seg_weight)}."""
-    total, weight = per_sample_loss(cfg, out, batch)
+    """{'loss': the training objective, and with the BEV head 'bev_seg_loss' (unweighted by
+    bev_seg_weight)}."""
+    total, weight = per_sample_loss(cfg, out, batch, cfg.train.token_label_sigma, cfg.train.token_label_mix)
     loss = jnp.sum(total) / jnp.maximum(jnp.sum(weight), 1.0)
     if not cfg.model.bev_seg_head:
         return {"loss": loss}

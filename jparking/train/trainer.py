@@ -82,9 +82,14 @@ def make_train_step(cfg: Config, model: ParkingModel, tx: optax.GradientTransfor
     def train_step(state: TrainState, batch: dict):
         rng = jax.random.fold_in(state.rng, state.step)
         k_drop, k_noise = jax.random.split(rng)
+        inputs = batch
+        if cfg.train.token_input_noise > 0:  # the targets stay exact: the loss reads `batch`
+            tokens = losses.perturb_input_tokens(batch["tokens"], jax.random.fold_in(k_noise, 1),
+                                                 cfg.train.token_input_noise, cfg.data.token_nums)
+            inputs = {**batch, "tokens": tokens}
 
         def objective(params):
-            out, mutated = model.apply({"params": params, "batch_stats": state.batch_stats}, batch,
+            out, mutated = model.apply({"params": params, "batch_stats": state.batch_stats}, inputs,
                                        train=True, rngs={"dropout": k_drop, "noise": k_noise},
                                        mutable=["batch_stats"])
             terms = losses.loss_terms(cfg, out, batch)

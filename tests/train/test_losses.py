@@ -1,0 +1,62 @@
+"""The token loss with soft labels, against values worked out by hand."""
+
+import math
+
+import jax.numpy as jnp
+import numpy as np
+
+from jparking.config import Config
+from jparking.train.losses import per_sample_loss, soft_token_targets
+
+
+def test_soft_targets_are_a_gaussian_over_coordinate_bins():
+    # vocabulary of 6: coordinate bins 0..3, then two special tokens
+    q = np.asarray(soft_token_targets(jnp.array([1, 4]), vocab=6, token_nums=4, sigma=1.0))
+    w = [math.exp(-0.5), 1.0, math.exp(-0.5), math.exp(-2.0)]
+    np.testing.assert_allclose(q[0], [x / sum(w) for x in w] + [0.0, 0.0], rtol=1e-6)
+    np.testing.assert_array_equal(q[1], [0, 0, 0, 0, 1, 0])
+    # mixed with the one-hot: the exact bin keeps 1 − mix of the mass on top of its share
+    half = np.asarray(soft_token_targets(jnp.array([1]), vocab=6, token_nums=4, sigma=1.0, mix=0.25))
+    np.testing.assert_allclose(half[0], 0.25 * q[0] + [0, 0.75, 0, 0, 0, 0], rtol=1e-6)
+
+
+def test_soft_label_loss_is_the_cross_entropy_against_them():
+    cfg = Config()
+    vocab, pad = cfg.data.vocab_size, cfg.data.pad
+    rng = np.random.default_rng(0)
+    logits = rng.normal(size=(1, 4, vocab)).astype(np.float32)
+    # the decoder's targets are tokens[:, 1:-1]: two coordinates, EOS, one PAD
+    tokens = np.array([[cfg.data.bos, 600, 30, cfg.data.eos, pad, pad]], np.int32)
+    batch, out = {"tokens": jnp.asarray(tokens)}, {"logits": jnp.asarray(logits)}
+    total, weight = per_sample_loss(cfg, out, batch, label_sigma=2.0, label_mix=0.5)
+
+    logp = logits[0] - np.log(np.sum(np.exp(logits[0].astype(np.float64)), axis=-1, keepdims=True))
+    expected = 0.0
+    for pos, t in enumerate([600, 30]):
+        k = np.arange(cfg.data.token_nums)
+        q = np.exp(-0.5 * ((k - t) / 2.0) ** 2)
+        expected -= 0.5 * np.sum(q / q.sum() * logp[pos, : cfg.data.token_nums]) + 0.5 * logp[pos, t]
+    expected -= logp[2, cfg.data.eos]
+    assert float(weight[0]) == 3.0
+    np.testing.assert_allclose(float(total[0]), expected, rtol=1e-5)
+    # and σ = 0 is the reference's one-hot cross-entropy
+    hard, _ = per_sample_loss(cfg, out, batch)
+    np.testing.assert_allclose(float(hard[0]), -(logp[0, 600] + logp[1, 30] + logp[2, cfg.data.eos]),
+                               rtol=1e-5)
+
+
+def test_input_token_noise_moves_coordinates_only():
+    import jax
+
+    from jparking.train.losses import perturb_input_tokens
+
+    cfg = Config()
+    row = [cfg.data.bos] + [600, 3] * 200 + [cfg.data.eos, cfg.data.pad]
+    tokens = jnp.asarray([row] * 50, jnp.int32)
+    moved = np.asarray(perturb_input_tokens(tokens, jax.random.key(0), 3.0, cfg.data.token_nums))
+    tokens = np.asarray(tokens)
+    special = tokens >= cfg.data.token_nums
+    np.testing.assert_array_equal(moved[special], tokens[special])
+    assert moved.min() >= 0 and moved[~special].max() < cfg.data.token_nums  # clipped at bin 0
+    shift = (moved - tokens)[:, 1:-2:2]  # the tokens at 600, far from either end
+    assert np.all(shift == np.round(shift)) and abs(shift.mean()) < 0.1 and 2.9 < shift.std() < 3.1
