@@ -53,10 +53,10 @@ train:
   log_every_steps: 10
   val_greedy_samples: 64
   # bev_seg_weight: 1.0          (with model.bev_seg_head: true)
-  # Input-token noise (docs/design.md §4.7): off here. Measured (docs/dagger.md): σ = 3 bins
-  # halves the greedy plans' open-loop errors and raised behaviour cloning's PSR on 150
-  # validation-split episodes by 10 points, but after the DAgger round that run parked 10.7
-  # points less there than this recipe's. To try it:
+  # Input-token noise (docs/design.md §4.7): off here. Measured (docs/dagger.md, two training
+  # seeds): σ = 3 bins cuts the greedy plans' open-loop errors by a third to a half, but on 150
+  # validation-split episodes it parked 51.7% after the DAgger round (mean of the two) against
+  # this recipe's 63.3%. To try it:
   # token_input_noise: 3
 sim:
   render_size: [192, 108]
