@@ -504,6 +504,12 @@ class DaggerConfig:
     # A state whose oracle maneuver is shorter than this (m) is not written (nothing to learn:
     # the car is parked, or nearly).
     min_maneuver_m: float = 1.0
+    # Where no reverse-in maneuver reaches the parked pose (askew in the slot's mouth, mostly),
+    # the oracle may aim at the nearest parked pose moved across the slot by up to
+    # oracle_lateral_m and turned by up to oracle_yaw_deg (steps of half these; docs/dagger.md),
+    # inside the success tolerance of `eval`. 0 and 0: the exact parked pose only.
+    oracle_lateral_m: float = 0.0
+    oracle_yaw_deg: float = 0.0
     # beta-mixing: the probability that a re-plan of a roll-out is the oracle's instead of the
     # policy's (beta·beta_decay^(k-1) in round k >= 1); 0 is pure DAgger on the policy's own states.
     beta: float = 0.0
@@ -521,7 +527,7 @@ class DaggerConfig:
     def __post_init__(self):
         _positive(self, "rollout_episodes", "states_per_episode", "epochs_per_round", "lr_scale",
                   "eval_episodes")
-        _nonnegative(self, "rounds", "min_maneuver_m")
+        _nonnegative(self, "rounds", "min_maneuver_m", "oracle_lateral_m", "oracle_yaw_deg")
         for name in ("beta", "beta_decay"):
             if not 0.0 <= getattr(self, name) <= 1.0:
                 _fail(self, name, getattr(self, name), "a fraction in [0, 1]")
@@ -561,6 +567,18 @@ class Config:
                     else "bev_encoder_channels[-1] fused channels")
             raise ConfigError(f"model.tf_de_dim = {m.tf_de_dim}: expected {need}, the {what} of "
                               f"memory_layout '{m.memory_layout}'")
+
+        d, e = self.dagger, self.eval
+        if d.oracle_yaw_deg >= e.max_yaw_error_deg:
+            raise ConfigError(f"dagger.oracle_yaw_deg = {d.oracle_yaw_deg}: expected less than "
+                              f"eval.max_yaw_error_deg = {e.max_yaw_error_deg} (the oracle's goals must park)")
+        # the footprint centre moves by the rear axle's offset plus the turn's lever arm
+        reach = d.oracle_lateral_m + (self.sim.length / 2 - self.sim.rear_overhang) * math.sin(
+            math.radians(d.oracle_yaw_deg))
+        if reach >= e.max_lateral_error:
+            raise ConfigError(f"dagger.oracle_lateral_m = {d.oracle_lateral_m} with oracle_yaw_deg = "
+                              f"{d.oracle_yaw_deg}: the goal's footprint centre moves up to {reach:.2f} m "
+                              f"across the slot; expected less than eval.max_lateral_error = {e.max_lateral_error}")
 
     def to_dict(self) -> dict[str, Any]:
         return _to_plain(dataclasses.asdict(self))

@@ -9,7 +9,7 @@ from jparking.config import Config, ConfigError, load_config, save_config
 
 
 def test_shipped_configs_load():
-    for name in ("parkinge2e", "tiny"):
+    for name in ("parkinge2e", "tiny", "quickstart", "long"):
         cfg = load_config(f"configs/{name}.yaml")
         assert isinstance(cfg, Config)
     ref = load_config("configs/parkinge2e.yaml")
@@ -162,6 +162,11 @@ def test_parkinge2e_process_dim_is_width_height(tmp_path):
     ("sim: {write_bev_gt: 1}", r"sim.write_bev_gt = 1: expected true or false"),
     ("train: {token_label_sigma: -1}", r"train.token_label_sigma = -1.0: expected a non-negative"),
     ("train: {token_label_mix: 0}", r"train.token_label_mix = 0.0: expected a number in \(0, 1\]"),
+    ("dagger: {oracle_lateral_m: -0.1}", r"dagger.oracle_lateral_m = -0.1: expected a non-negative"),
+    ("dagger: {oracle_yaw_deg: 10}", r"dagger.oracle_yaw_deg = 10.0: expected less than eval.max_yaw_error_deg = 10.0"),
+    # 0.35 m + 1.35 m · sin 12° = 0.63 m: the goal's footprint centre past the tolerance's 0.6 m
+    ("{dagger: {oracle_lateral_m: 0.35, oracle_yaw_deg: 12}, eval: {max_yaw_error_deg: 15}}",
+     r"dagger.oracle_lateral_m = 0.35 with oracle_yaw_deg = 12.0: the goal's footprint centre moves up to 0.63 m"),
 ])
 def test_bad_values_name_key(tmp_path, text, match):
     p = tmp_path / "c.yaml"

@@ -205,9 +205,37 @@ def plan_maneuver(scene: Scene, start_xyyaw, sim_cfg: SimConfig, rng: np.random.
     return man
 
 
-def _plan(scene: Scene, start_xyyaw, sim_cfg: SimConfig, rng, margin: float) -> Maneuver | None:
-    start = np.asarray(start_xyyaw, np.float64).reshape(3)
+def goal_offsets(lateral_m: float, yaw_deg: float) -> list[tuple[float, float]]:
+    """(lateral m, yaw deg) offsets of the parked pose that `plan_near_goal` tries: none first,
+    then a 5 × 5 grid of steps of half the bounds, the nearest first (by |dy|/lateral_m +
+    |dψ|/yaw_deg; a zero bound keeps that coordinate exact)."""
+    steps = lambda b: [0.0, 0.5 * b, -0.5 * b, b, -b] if b > 0 else [0.0]
+    size = lambda o: (abs(o[0]) / lateral_m if lateral_m > 0 else 0.0) + (abs(o[1]) / yaw_deg if yaw_deg > 0 else 0.0)
+    return sorted(((dy, dpsi) for dy in steps(lateral_m) for dpsi in steps(yaw_deg)), key=size)  # stable
+
+
+def plan_near_goal(scene: Scene, start_xyyaw, sim_cfg: SimConfig, lateral_m: float = 0.0,
+                   yaw_deg: float = 0.0) -> tuple[Maneuver, tuple[float, float]] | tuple[None, None]:
+    """The oracle of closed-loop learning: `plan_maneuver` (no `rng`) to the parked pose, or,
+    when none exists, to the nearest parked pose moved across the slot by at most `lateral_m`
+    metres and turned by at most `yaw_deg` degrees (`goal_offsets`) — a goal still inside the
+    success tolerance, reachable from askew poses in the slot's mouth from which the exact one
+    is not. Returns (maneuver, (lateral m, yaw deg) offset of its goal), or (None, None)."""
     goal = scene.target_pose(sim_cfg)
+    c, s = math.cos(goal[2]), math.sin(goal[2])
+    for dy, dpsi in goal_offsets(lateral_m, yaw_deg):
+        g = np.array([goal[0] - s * dy, goal[1] + c * dy, goal[2] + math.radians(dpsi)])
+        man = _plan(scene, start_xyyaw, sim_cfg, None, MARGIN, g)
+        if man is None:
+            man = _plan(scene, start_xyyaw, sim_cfg, None, MIN_MARGIN, g)
+        if man is not None:
+            return man, (dy, dpsi)
+    return None, None
+
+
+def _plan(scene: Scene, start_xyyaw, sim_cfg: SimConfig, rng, margin: float, goal=None) -> Maneuver | None:
+    start = np.asarray(start_xyyaw, np.float64).reshape(3)
+    goal = scene.target_pose(sim_cfg) if goal is None else np.asarray(goal, np.float64).reshape(3)
     r_min = min_turning_radius(sim_cfg)
     rects = vehicle.obstacle_rects(scene)
     # a start already touching the margin (e.g. a car deep in a tight slot) plans with less of it

@@ -197,18 +197,21 @@ def existing_task(folder: Path, stem: str) -> Path | None:
 
 
 def label_state(scene, pose_xyyaw: np.ndarray, cfg: Config):
-    """(the oracle's maneuver from exactly `pose_xyyaw`, None) or (None, the skip reason)."""
+    """(the oracle's maneuver from exactly `pose_xyyaw`, its goal's (lateral m, yaw deg) offset
+    from the parked pose, None) or (None, None, the skip reason). The offset is (0, 0) unless
+    `dagger.oracle_lateral_m` / `oracle_yaw_deg` let the oracle aim off the parked pose."""
     from jparking.eval.planners import expert_sim_config
     from jparking.sim import expert, vehicle
 
     if vehicle.collisions(scene, pose_xyyaw[None], cfg.sim, 0.0)[0]:
-        return None, SKIP_REASONS[0]
-    man = expert.plan_maneuver(scene, pose_xyyaw, expert_sim_config(cfg.sim), rng=None)
+        return None, None, SKIP_REASONS[0]
+    man, offset = expert.plan_near_goal(scene, pose_xyyaw, expert_sim_config(cfg.sim),
+                                        cfg.dagger.oracle_lateral_m, cfg.dagger.oracle_yaw_deg)
     if man is None:
-        return None, SKIP_REASONS[1]
+        return None, None, SKIP_REASONS[1]
     if man.length < cfg.dagger.min_maneuver_m:
-        return None, SKIP_REASONS[2]
-    return man, None
+        return None, None, SKIP_REASONS[2]
+    return man, offset, None
 
 
 def label_one(job: LabelJob, cfg: Config) -> list[tuple[str, str]]:
@@ -234,13 +237,14 @@ def label_one(job: LabelJob, cfg: Config) -> list[tuple[str, str]]:
             written += 1
             continue
         pose = np.array([x, y, yaw], np.float64)
-        man, reason = label_state(scene, pose, cfg)
+        man, offset, reason = label_state(scene, pose, cfg)
         if man is None:
             out.append((reason, ""))
             continue
         frames = man.sample(cfg.sim.expert_speed / cfg.sim.record_hz)
         frames[0] = pose  # exactly the visited state (the maneuver's start agrees to < 1 mm)
-        info = {**job.info, "replan": j, "visited_pose": [x, y, yaw], "visited_time_s": t}
+        info = {**job.info, "replan": j, "visited_pose": [x, y, yaw], "visited_time_s": t,
+                "goal_offset": {"lateral_m": offset[0], "yaw_deg": offset[1]}}
         # with rig randomisation on, each labelled task draws its own rig too (lot seed, re-plan)
         cam_cfg = rig.task_rig(cfg.sim, int(np.random.SeedSequence([scene.seed, j]).generate_state(1)[0]))
         path = write_task_folder(Path(job.folder), stem, scene, pose, man, frames, cfg.sim, info,
@@ -248,6 +252,12 @@ def label_one(job: LabelJob, cfg: Config) -> list[tuple[str, str]]:
         out.append(("written", str(path)))
         written += 1
     return out
+
+
+def moved_goal(task: str | Path) -> bool:
+    """Whether a labelled task's oracle aimed off the parked pose (`label_state`)."""
+    off = json.loads((Path(task) / "scene.json").read_text()).get("goal_offset") or {}
+    return any(v != 0 for v in off.values())
 
 
 _CFG: dict = {}
@@ -284,6 +294,7 @@ def label(cfg: Config, jobs: Sequence[LabelJob], workers: int, progress: bool = 
     counts = {"written": 0, **{r: 0 for r in SKIP_REASONS}}
     for what, _ in tried:
         counts[what] += 1
+    counts["written with a moved goal"] = sum(moved_goal(p) for _, p in tried if p)
     return {"states": len(tried), "counts": counts, "tasks": [p for _, p in tried if p]}
 
 

@@ -142,3 +142,48 @@ def test_recovery_tasks_start_displaced_and_end_parked():
         np.testing.assert_allclose(frames[-1], scene.target_pose(cfg), atol=1e-6)
         assert not vehicle.collisions(scene, frames, cfg, 0.0).any()
     assert checked >= 2
+
+
+def test_goal_offsets_nearest_first():
+    offsets = expert.goal_offsets(0.3, 6.0)
+    assert offsets[0] == (0.0, 0.0) and len(offsets) == 25 == len(set(offsets))
+    assert {dy for dy, _ in offsets} == {0.0, 0.15, -0.15, 0.3, -0.3}
+    assert {dpsi for _, dpsi in offsets} == {0.0, 3.0, -3.0, 6.0, -6.0}
+    size = [abs(dy) / 0.3 + abs(dpsi) / 6.0 for dy, dpsi in offsets]
+    assert size == sorted(size)
+    assert expert.goal_offsets(0.0, 0.0) == [(0.0, 0.0)]
+    assert expert.goal_offsets(0.2, 0.0) == [(0.0, 0.0), (0.1, 0.0), (-0.1, 0.0), (0.2, 0.0), (-0.2, 0.0)]
+
+
+def test_oracle_aims_off_the_parked_pose_only_when_it_must():
+    """Askew in the slot's mouth (0.35 m to the side, turned 10°, 1.5 m out) no reverse-in
+    maneuver reaches the parked pose; with 0.3 m / 6° of room the oracle reaches one moved
+    across the slot, collision-free, whose footprint still lies within the success tolerance."""
+    scene = generate_scene(0, "A", CFG)
+    slot = scene.target
+    goal = scene.target_pose(CFG)
+    c, s = math.cos(goal[2]), math.sin(goal[2])
+    askew = np.array([goal[0] + 1.5 * c - 0.35 * s, goal[1] + 1.5 * s + 0.35 * c, goal[2] + math.radians(10.0)])
+    assert expert.plan_maneuver(scene, askew, CFG) is None
+    assert expert.plan_near_goal(scene, askew, CFG) == (None, None)
+    man, (dy, dpsi) = expert.plan_near_goal(scene, askew, CFG, 0.3, 6.0)
+    assert man is not None and (dy, dpsi) != (0.0, 0.0) and abs(dy) <= 0.3 and abs(dpsi) <= 6.0
+    poses = man.sample(0.05)
+    np.testing.assert_allclose(poses[0], askew, atol=1e-3)
+    end = poses[-1]
+    lon, lat = slot.to_slot_frame(end[:2])  # rear axle in the slot's frame
+    back = CFG.length / 2 - CFG.rear_overhang
+    np.testing.assert_allclose([lon, lat], [-back, dy], atol=1e-3)
+    assert abs(math.degrees(wrap_angle(end[2] - slot.yaw)) - dpsi) < 1e-3
+    centre_lateral = lat + back * math.sin(end[2] - slot.yaw)
+    assert abs(centre_lateral) <= 0.6 and abs(dpsi) <= 10.0
+    assert not vehicle.collisions(scene, poses, CFG, expert.MIN_MARGIN).any()
+    # from a pose the exact oracle can plan from (half-way along an expert path), the goal is not moved
+    rng = np.random.default_rng(0)
+    path = None
+    while path is None:
+        path = expert.plan_reverse_in(scene, expert.sample_start(scene, rng, CFG), CFG, rng=rng)
+    start = path[len(path) // 2]
+    exact = expert.plan_maneuver(scene, start, CFG)
+    man, offset = expert.plan_near_goal(scene, start, CFG, 0.3, 6.0)
+    assert exact is not None and offset == (0.0, 0.0) and man.length == pytest.approx(exact.length)

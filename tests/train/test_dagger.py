@@ -111,6 +111,41 @@ def test_labelled_tasks_start_at_the_visited_pose_and_end_parked(rollouts, tmp_p
         assert np.allclose(s0.target, [c0 * dx + s0_ * dy, -s0_ * dx + c0 * dy], atol=1e-4)
 
 
+def test_oracle_labels_askew_states_with_a_moved_goal(tmp_path):
+    """A car askew in the slot's mouth: the exact oracle skips it; given room across the slot
+    it writes a task whose last frame (and parking goal) is the parked pose moved by the
+    recorded offset, which the reader reads."""
+    from jparking.sim.scene import generate_scene
+
+    cfg = _cfg()
+    scene = generate_scene(0, "A", cfg.sim)
+    goal = scene.target_pose(cfg.sim)
+    c, s = math.cos(goal[2]), math.sin(goal[2])
+    askew = (goal[0] + 1.5 * c - 0.35 * s, goal[1] + 1.5 * s + 0.35 * c, goal[2] + math.radians(10.0))
+    job = dagger.LabelJob(str(tmp_path / "train" / "scene_A"), "dagger_r01_e0000", scene.to_dict(),
+                          ((1, *askew, 1.0),), 1, {"split": "train", "dagger_round": 1})
+    exact = dagger.label(cfg, [job], workers=1, progress=False)
+    assert exact["counts"]["no oracle maneuver"] == 1 and exact["tasks"] == []
+    room = _cfg("dagger.oracle_lateral_m=0.3", "dagger.oracle_yaw_deg=6")
+    got = dagger.label(room, [job], workers=1, progress=False)
+    assert got["counts"]["written"] == got["counts"]["written with a moved goal"] == 1
+    task = Path(got["tasks"][0])
+    info = json.loads((task / "scene.json").read_text())
+    dy, dpsi = info["goal_offset"]["lateral_m"], info["goal_offset"]["yaw_deg"]
+    assert (dy, dpsi) != (0.0, 0.0) and abs(dy) <= 0.3 and abs(dpsi) <= 6.0
+    frames = sorted((task / "measurements").glob("*.json"))
+    last = json.loads(frames[-1].read_text())
+    park = json.loads((task / "parking_goal" / "0001.json").read_text())
+    assert (park["x"], park["y"]) == (last["x"], last["y"])
+    # the last frame in the slot's frame: the parked rear axle moved dy across, turned dpsi
+    back = cfg.sim.length / 2 - cfg.sim.rear_overhang
+    lon, lat = scene.target.to_slot_frame(np.array([last["x"], last["y"]]))
+    np.testing.assert_allclose([lon, lat], [-back, dy], atol=2e-3)
+    assert abs((park["yaw"] - math.degrees(goal[2]) - dpsi + 180) % 360 - 180) < 0.05
+    samples, skips = read_task(task, cfg.data)
+    assert skips == [] and len(samples) >= 1
+
+
 def test_mixing_picks_the_oracle_with_probability_beta(rollouts):
     from jparking.eval.closed_loop import _Episode, make_episodes
 
