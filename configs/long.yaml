@@ -1,6 +1,6 @@
 # The longer recipe: the quickstart's network (configs/quickstart.yaml, the same sizes) on four
-# times the generated lots, and three closed-loop learning rounds of twice the roll-outs, chosen
-# on twice the validation-world episodes. About 80 minutes on 2 cores; run it as a background job:
+# times the generated lots, and two closed-loop learning rounds of twice the roll-outs, chosen
+# on twice the validation-world episodes. About 70 minutes on 2 cores; run it as a background job:
 #   nohup python -m jparking.quickstart --config configs/long.yaml --workdir runs/long > long.log 2>&1 &
 # docs/dagger.md ("The longer recipe") says what it reached.
 data:
@@ -46,7 +46,7 @@ eval:
   episodes: 150
   workers: 1
 dagger:
-  rounds: 3
+  rounds: 2
   rollout_episodes: 60
   states_per_episode: 3
   # one epoch per round over an aggregate that grows by ~6000 samples a round
