@@ -196,12 +196,12 @@ def plan_reverse_in(scene: Scene, start_xyyaw, sim_cfg: SimConfig, rng: np.rando
 
 
 def plan_maneuver(scene: Scene, start_xyyaw, sim_cfg: SimConfig, rng: np.random.Generator | None = None,
-                  margin: float = MARGIN) -> Maneuver | None:
-    """The `Maneuver` behind `plan_reverse_in`. When nothing keeps `margin` clear, a re-plan
-    without `rng` (the oracle's) settles for a third of it."""
-    man = _plan(scene, start_xyyaw, sim_cfg, rng, margin)
+                  margin: float = MARGIN, goal=None) -> Maneuver | None:
+    """The `Maneuver` behind `plan_reverse_in` (to `goal`, default the parked pose). When
+    nothing keeps `margin` clear, a re-plan without `rng` (the oracle's) settles for a third of it."""
+    man = _plan(scene, start_xyyaw, sim_cfg, rng, margin, goal)
     if man is None and rng is None and margin > MIN_MARGIN:
-        man = _plan(scene, start_xyyaw, sim_cfg, None, MIN_MARGIN)
+        man = _plan(scene, start_xyyaw, sim_cfg, None, MIN_MARGIN, goal)
     return man
 
 
@@ -225,9 +225,7 @@ def plan_near_goal(scene: Scene, start_xyyaw, sim_cfg: SimConfig, lateral_m: flo
     c, s = math.cos(goal[2]), math.sin(goal[2])
     for dy, dpsi in goal_offsets(lateral_m, yaw_deg):
         g = np.array([goal[0] - s * dy, goal[1] + c * dy, goal[2] + math.radians(dpsi)])
-        man = _plan(scene, start_xyyaw, sim_cfg, None, MARGIN, g)
-        if man is None:
-            man = _plan(scene, start_xyyaw, sim_cfg, None, MIN_MARGIN, g)
+        man = plan_maneuver(scene, start_xyyaw, sim_cfg, goal=g)
         if man is not None:
             return man, (dy, dpsi)
     return None, None
