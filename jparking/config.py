@@ -477,6 +477,11 @@ class EvalConfig:
     # path gives the shape, the target the stop. Without it the car stops wherever the latest
     # plan's noisy end lies, and since it only reverses, those ends ratchet it ever deeper.
     clip_plan_at_target: bool = True
+    # How the controller drives the model's plan: "reverse" throughout (the reference's plans
+    # are reversing segments), or "path": forward or in reverse as the path's first step leaves
+    # the car, turning back at every cusp of the de-tokenized points (a plan that pulls forward
+    # before it reverses in; docs/dagger.md "Pulling forward").
+    plan_directions: str = "reverse"
     # The rig the model planner is told (camera_config_right_hand.json; "" = the rig rendered,
     # sim.camera_config): a different file evaluates a car whose cameras moved after they were
     # calibrated (evaluate.py --calibration).
@@ -484,6 +489,7 @@ class EvalConfig:
 
     def __post_init__(self):
         _positive(self, "episodes", "trajectory_pub_frequency", "target_speed", "timeout_s", "workers")
+        _in(self, "plan_directions", ("reverse", "path"))
 
 
 @dataclass(frozen=True)
@@ -510,6 +516,11 @@ class DaggerConfig:
     # inside the success tolerance of `eval`. 0 and 0: the exact parked pose only.
     oracle_lateral_m: float = 0.0
     oracle_yaw_deg: float = 0.0
+    # Where no reverse-in maneuver exists from the visited pose (nor to a goal within that
+    # room), the oracle may first drive forward, straight or on its tightest arc either way, up
+    # to this far (legs of 0.5 m steps, the shortest that works), and reverse in from there
+    # (docs/dagger.md "Pulling forward"). 0: reverse only. Needs eval.plan_directions: path.
+    oracle_pullout_m: float = 0.0
     # beta-mixing: the probability that a re-plan of a roll-out is the oracle's instead of the
     # policy's (beta·beta_decay^(k-1) in round k >= 1); 0 is pure DAgger on the policy's own states.
     beta: float = 0.0
@@ -527,7 +538,7 @@ class DaggerConfig:
     def __post_init__(self):
         _positive(self, "rollout_episodes", "states_per_episode", "epochs_per_round", "lr_scale",
                   "eval_episodes")
-        _nonnegative(self, "rounds", "min_maneuver_m", "oracle_lateral_m", "oracle_yaw_deg")
+        _nonnegative(self, "rounds", "min_maneuver_m", "oracle_lateral_m", "oracle_yaw_deg", "oracle_pullout_m")
         for name in ("beta", "beta_decay"):
             if not 0.0 <= getattr(self, name) <= 1.0:
                 _fail(self, name, getattr(self, name), "a fraction in [0, 1]")
@@ -572,6 +583,10 @@ class Config:
         if d.oracle_yaw_deg >= e.max_yaw_error_deg:
             raise ConfigError(f"dagger.oracle_yaw_deg = {d.oracle_yaw_deg}: expected less than "
                               f"eval.max_yaw_error_deg = {e.max_yaw_error_deg} (the oracle's goals must park)")
+        if d.oracle_pullout_m > 0 and e.plan_directions != "path":
+            raise ConfigError(f"dagger.oracle_pullout_m = {d.oracle_pullout_m} with eval.plan_directions = "
+                              f"'{e.plan_directions}': expected eval.plan_directions = 'path' (a policy taught "
+                              "to pull forward would otherwise have its forward legs driven in reverse)")
         # the footprint centre moves by the rear axle's offset plus the turn's lever arm
         reach = d.oracle_lateral_m + (self.sim.length / 2 - self.sim.rear_overhang) * math.sin(
             math.radians(d.oracle_yaw_deg))

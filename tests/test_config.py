@@ -167,6 +167,10 @@ def test_parkinge2e_process_dim_is_width_height(tmp_path):
     # 0.35 m + 1.35 m · sin 12° = 0.63 m: the goal's footprint centre past the tolerance's 0.6 m
     ("{dagger: {oracle_lateral_m: 0.35, oracle_yaw_deg: 12}, eval: {max_yaw_error_deg: 15}}",
      r"dagger.oracle_lateral_m = 0.35 with oracle_yaw_deg = 12.0: the goal's footprint centre moves up to 0.63 m"),
+    ("eval: {plan_directions: forward}", r"eval.plan_directions = 'forward': expected one of \['reverse', 'path'\]"),
+    ("dagger: {oracle_pullout_m: -1}", r"dagger.oracle_pullout_m = -1.0: expected a non-negative"),
+    ("dagger: {oracle_pullout_m: 2}",
+     r"dagger.oracle_pullout_m = 2.0 with eval.plan_directions = 'reverse': expected eval.plan_directions = 'path'"),
 ])
 def test_bad_values_name_key(tmp_path, text, match):
     p = tmp_path / "c.yaml"

@@ -227,7 +227,7 @@ class _Episode:
     def accept(self, plan: Plan | None) -> None:
         if plan is None:
             return
-        self.ctl.set_plan(plan.xy, plan.yaw, self.car.odometry)
+        self.ctl.set_plan(plan.xy, plan.yaw, self.car.odometry, plan.read_directions)
         x, y, yaw = self.car.pose
         c, s = math.cos(yaw), math.sin(yaw)
         world = np.asarray(plan.xy) @ np.array([[c, s], [-s, c]]) + (x, y)

@@ -25,9 +25,10 @@ from typing import Any, Protocol, Sequence
 
 import numpy as np
 
-from jparking.config import Config, SimConfig
+from jparking.config import Config, EvalConfig, SimConfig
 from jparking.errors import UserError
 from jparking.geometry import camera_matrices, load_camera_config, wrap_angle
+from jparking.sim.controller import path_directions
 
 
 @dataclass(frozen=True)
@@ -51,12 +52,14 @@ class Observation:
 @dataclass(frozen=True)
 class Plan:
     """A path in the ego frame of its plan time: xy (M, 2) metres, yaw (M,) the car's heading
-    at each point (rad; None: reverse throughout). raw_xy: the model's de-tokenized points
-    before smoothing (K, 2), for plots."""
+    at each point (rad; None: reverse throughout, or as read from the path when
+    `read_directions`). raw_xy: the model's de-tokenized points before smoothing (K, 2), for
+    plots."""
 
     xy: np.ndarray
     yaw: np.ndarray | None = None
     raw_xy: np.ndarray | None = None
+    read_directions: bool = False  # with yaw None: directions read from the path (`path_directions`)
 
 
 class Planner(Protocol):
@@ -132,8 +135,11 @@ class ModelPlanner:
     """The jparking network: `make_plan_fn(cfg)` jitted, on the rendered surround view and the
     target in the ego frame. Batches are padded to `batch_size` rows (repeating the last) so
     the function compiles once; the plan is the Bézier-smoothed points with the ego origin
-    prepended (the model predicts future points only), driven in reverse throughout (the model
-    is trained on reversing segments only, so its headings are not needed to find cusps)."""
+    prepended (the model predicts future points only), driven in reverse throughout
+    (`eval.plan_directions` "reverse": the reference's data has reversing segments only). With
+    "path" the directions are read from the path (`controller.path_directions`), and a plan
+    whose de-tokenized points turn back (a cusp, which one Bézier curve through all points
+    would round off) is driven on those points themselves."""
 
     name = "model"
     needs_images = True
@@ -193,11 +199,27 @@ class ModelPlanner:
             if n == 0:  # no waypoint: stay where we are
                 plans.append(Plan(np.zeros((1, 2)), None, np.zeros((0, 2))))
                 continue
-            xy = np.concatenate([np.zeros((1, 2)), np.asarray(res["points"][i], np.float64)])
-            if self.cfg.eval.clip_plan_at_target:
-                xy = clip_at_closest_approach(xy, np.asarray(observations[i].target_ego, np.float64))
-            plans.append(Plan(xy, None, np.asarray(res["raw_points"][i][:n], np.float64)))
+            raw = np.asarray(res["raw_points"][i][:n], np.float64)
+            smooth = np.asarray(res["points"][i], np.float64)
+            plans.append(model_plan(raw, smooth, np.asarray(observations[i].target_ego, np.float64), self.cfg.eval))
         return plans
+
+
+def model_plan(raw: np.ndarray, smooth: np.ndarray, target_ego: np.ndarray, eval_cfg: EvalConfig) -> Plan:
+    """The plan driven from the network's de-tokenized points `raw` (K, 2) and their Bézier
+    smoothing `smooth` (P, 2), both in the ego frame: the ego origin prepended, ended where it
+    passes closest to `target_ego` (`eval.clip_plan_at_target`). With `eval.plan_directions`
+    "path", a plan whose (clipped) raw points turn back is driven on those points, its
+    directions read from them (`ModelPlanner`)."""
+    origin = np.zeros((1, 2))
+    clip = (lambda xy: clip_at_closest_approach(xy, target_ego)) if eval_cfg.clip_plan_at_target else (lambda xy: xy)
+    xy = clip(np.concatenate([origin, smooth]))
+    read = eval_cfg.plan_directions == "path"
+    if read:
+        points = clip(np.concatenate([origin, raw]))
+        if len(points) > 2 and np.any(np.diff(path_directions(points)) != 0):
+            xy = points
+    return Plan(xy, None, raw, read)
 
 
 def clip_at_closest_approach(xy: np.ndarray, point: np.ndarray) -> np.ndarray:

@@ -22,8 +22,10 @@ profile is target_speed, limited near the path's end to √(2·STOP_DECEL·dista
 brakes to a stop on the end point; at or past the end it brakes fully and holds. From
 standstill it first turns the wheels to δ_ref (STEER_BEFORE_GO).
 
-Paths with cusps (direction changes read from the path's yaw against its tangent) are driven
-segment by segment, stopping at each cusp.
+Paths with cusps are driven segment by segment, stopping at each cusp. A cusp is read from the
+path's yaw against its tangent; a path without yaw is driven in reverse throughout, or, when
+asked (`path_directions`), in the direction its first step takes from the car, turning back
+wherever the path does.
 """
 
 from __future__ import annotations
@@ -47,6 +49,9 @@ PREVIEW_WINDOW = 1.0
 PREVIEW_AHEAD = 0.15
 # Below this distance to a segment's end (m) a stopped car has reached it.
 END_TOLERANCE = 0.05
+# Steps of a path without yaw shorter than this (m) do not set a direction (`path_directions`):
+# token noise on the short plans near the goal must not read as a turn back.
+DIRECTION_MIN_STEP = 0.05
 # A car slower than this (m/s) counts as stopped.
 STOPPED_SPEED = 0.05
 # From standstill the car waits until its wheels are within this angle (rad) of δ_ref, as a
@@ -103,13 +108,33 @@ def _preview(kappa: np.ndarray) -> np.ndarray:
     return (c[ahead + width:] - c[ahead:-width])[:len(kappa)] / width
 
 
-def split_path(xy: np.ndarray, yaw: np.ndarray | None = None, default_direction: int = -1) -> list[Segment]:
+def path_directions(xy: np.ndarray, default_direction: int = -1, min_step: float = DIRECTION_MIN_STEP) -> np.ndarray:
+    """(M − 1,) ±1: the direction of each step of a path without yaw that starts at the car, in
+    the car's frame (heading +x). The first step of at least `min_step` metres drives forward
+    (+1) when it moves along +x, else in reverse; after it the direction flips wherever a step
+    of at least `min_step` turns back on the previous one (by more than 90°: a cusp). Shorter
+    steps keep the direction before them; with no step that long, `default_direction`."""
+    step = np.diff(np.asarray(xy, np.float64), axis=0)
+    big = np.nonzero(np.linalg.norm(step, axis=1) >= min_step)[0]
+    if big.size == 0:
+        return np.full(len(step), default_direction, np.int64)
+    first = 1 if step[big[0], 0] > 0 else -1
+    s = step[big]
+    flips = np.concatenate([[0], np.cumsum(np.einsum("ij,ij->i", s[1:], s[:-1]) < 0)])
+    at_big = first * (1 - 2 * (flips % 2))
+    # every step takes the direction of the last long step at or before it (the first long one before it)
+    owner = np.maximum(np.searchsorted(big, np.arange(len(step)), side="right") - 1, 0)
+    return at_big[owner]
+
+
+def split_path(xy: np.ndarray, yaw: np.ndarray | None = None, default_direction: int = -1,
+               read_directions: bool = False) -> list[Segment]:
     """Split a plan into same-direction segments and resample them.
 
     xy (M, 2) plan-frame metres; yaw (M,) the car's heading at each point (None: every step
-    drives in `default_direction`). A step's direction is +1 when it moves along the car's
-    heading, −1 against it. Steps shorter than 1 mm are dropped; fewer than two distinct points
-    give no segment.
+    drives in `default_direction`, or with `read_directions` as `path_directions` reads them
+    from the path). A step's direction is +1 when it moves along the car's heading, −1 against
+    it. Steps shorter than 1 mm are dropped; fewer than two distinct points give no segment.
     """
     xy = np.asarray(xy, np.float64)
     if xy.ndim != 2 or xy.shape[-1] != 2:
@@ -121,7 +146,7 @@ def split_path(xy: np.ndarray, yaw: np.ndarray | None = None, default_direction:
         return []
     step = np.diff(xy, axis=0)
     if yaw is None:
-        dirs = np.full(len(step), default_direction)
+        dirs = path_directions(xy, default_direction) if read_directions else np.full(len(step), default_direction)
     else:
         heading = yaw[:-1] + 0.5 * wrap_angle(yaw[1:] - yaw[:-1])  # the step's mean heading
         along = step[:, 0] * np.cos(heading) + step[:, 1] * np.sin(heading)
@@ -187,10 +212,12 @@ class Controller:
         self.proj_index = 0
         self.last = Tracking(0.0, 0.0, 0.0, 0.0, 0.0, True)
 
-    def set_plan(self, xy: np.ndarray, yaw: np.ndarray | None, odometry: np.ndarray) -> None:
-        """A new plan: path xy (M, 2) and headings yaw (M,) (or None: reverse throughout) in the
-        ego frame at the moment of `odometry` (the car's odometry pose then)."""
-        self.segments = split_path(xy, yaw)
+    def set_plan(self, xy: np.ndarray, yaw: np.ndarray | None, odometry: np.ndarray,
+                 read_directions: bool = False) -> None:
+        """A new plan: path xy (M, 2) and headings yaw (M,) (or None: reverse throughout, or
+        with `read_directions` the directions `path_directions` reads) in the ego frame at the
+        moment of `odometry` (the car's odometry pose then)."""
+        self.segments = split_path(xy, yaw, read_directions=read_directions)
         self.plan_odom = np.asarray(odometry, np.float64).copy()
         self.seg_index = 0
         self.proj_index = 0

@@ -12,7 +12,9 @@ candidate (with a safety margin around the car), sampled every `path_step` metre
 With an `rng` it first tries a radius and straight drawn at random (the spread of a human
 driver) and adds a small smooth lateral wobble that keeps the curvature within the car's limit.
 It works from any pose from which such a maneuver exists — in the aisle, or half inside the
-slot as a closed-loop re-planner — and returns None when none does.
+slot as a closed-loop re-planner — and returns None when none does. From a pose no reverse-in
+maneuver leaves (turned in the slot's mouth, a corner against a neighbour), `plan_pullout`
+first drives a short forward leg and reverses in from its end: one cusp.
 """
 
 from __future__ import annotations
@@ -228,6 +230,78 @@ def plan_near_goal(scene: Scene, start_xyyaw, sim_cfg: SimConfig, lateral_m: flo
         man = plan_maneuver(scene, start_xyyaw, sim_cfg, goal=g)
         if man is not None:
             return man, (dy, dpsi)
+    return None, None
+
+
+@dataclass(frozen=True)
+class PullOut:
+    """A forward leg from the start (`leg`, a `Segments` path driven forwards), then the
+    reverse-in maneuver `rest` from the leg's end: arc length u from the start runs along the
+    leg, then along `rest`. `radius`, `straight` and `wobble` are the reverse part's."""
+
+    leg: Segments
+    rest: Maneuver
+
+    @property
+    def length(self) -> float:
+        return self.leg.length + self.rest.length
+
+    @property
+    def radius(self) -> float:
+        return self.rest.radius
+
+    @property
+    def straight(self) -> float:
+        return self.rest.straight
+
+    @property
+    def wobble(self) -> tuple[float, float, float]:
+        return self.rest.wobble
+
+    def poses(self, u: np.ndarray) -> np.ndarray:
+        u = np.clip(np.asarray(u, np.float64), 0.0, self.length)
+        on_leg = u <= self.leg.length
+        out = np.empty((u.size, 3))
+        out[on_leg] = self.leg.poses(u[on_leg])
+        out[~on_leg] = self.rest.poses(u[~on_leg] - self.leg.length)
+        out[:, 2] = wrap_angle(out[:, 2])
+        return out
+
+    def sample(self, step: float) -> np.ndarray:
+        """Poses every `step` m along the leg, the cusp itself, then every `step` m of `rest`."""
+        n = int(math.floor(self.leg.length / step - 1e-9))
+        leg = self.leg.poses(np.append(np.arange(n + 1) * step, self.leg.length))
+        leg[:, 2] = wrap_angle(leg[:, 2])
+        return np.concatenate([leg, self.rest.sample(step)[1:]])
+
+
+def pullout_legs(max_leg_m: float, step: float = 0.5) -> list[float]:
+    """The forward leg lengths `plan_pullout` tries: `step`, 2·`step`, … up to `max_leg_m`."""
+    return [step * (i + 1) for i in range(int(math.floor(max_leg_m / step + 1e-9)))]
+
+
+def plan_pullout(scene: Scene, start_xyyaw, sim_cfg: SimConfig, max_leg_m: float, lateral_m: float = 0.0,
+                 yaw_deg: float = 0.0) -> tuple[PullOut, tuple[float, float]] | tuple[None, None]:
+    """The oracle's way out of a pose from which `plan_near_goal` finds nothing: drive forward
+    (straight, or on an arc of 1.05 × the minimum radius to either side) for the shortest leg
+    of `pullout_legs(max_leg_m)` that keeps clear of everything and from whose end
+    `plan_near_goal` reaches the goal; of the kinds that work at that length, the shortest in
+    all. Returns (maneuver, goal offset) or (None, None)."""
+    start = np.asarray(start_xyyaw, np.float64).reshape(3)
+    radius = min_turning_radius(sim_cfg) * RADIUS_SCALES[0]
+    rects = vehicle.obstacle_rects(scene)
+    margin = MIN_MARGIN if not vehicle.collisions(scene, start[None], sim_cfg, MIN_MARGIN, rects)[0] else 0.0
+    for length in pullout_legs(max_leg_m):
+        found = []
+        for kind in ("S", "L", "R"):
+            leg = Segments(tuple(start), (kind,), (length,), radius)
+            if vehicle.collisions(scene, leg.poses(np.arange(0.0, length + 1e-9, 0.05)), sim_cfg, margin, rects).any():
+                continue
+            rest, offset = plan_near_goal(scene, leg.end, sim_cfg, lateral_m, yaw_deg)
+            if rest is not None:
+                found.append((PullOut(leg, rest), offset))
+        if found:
+            return min(found, key=lambda f: f[0].length)
     return None, None
 
 

@@ -199,14 +199,19 @@ def existing_task(folder: Path, stem: str) -> Path | None:
 def label_state(scene, pose_xyyaw: np.ndarray, cfg: Config):
     """(the oracle's maneuver from exactly `pose_xyyaw`, its goal's (lateral m, yaw deg) offset
     from the parked pose, None) or (None, None, the skip reason). The offset is (0, 0) unless
-    `dagger.oracle_lateral_m` / `oracle_yaw_deg` let the oracle aim off the parked pose."""
+    `dagger.oracle_lateral_m` / `oracle_yaw_deg` let the oracle aim off the parked pose; the
+    maneuver is a `PullOut` (forward leg, cusp, reverse in) only where no reverse-in maneuver
+    exists and `dagger.oracle_pullout_m` allows one."""
     from jparking.eval.planners import expert_sim_config
     from jparking.sim import expert, vehicle
 
     if vehicle.collisions(scene, pose_xyyaw[None], cfg.sim, 0.0)[0]:
         return None, None, SKIP_REASONS[0]
-    man, offset = expert.plan_near_goal(scene, pose_xyyaw, expert_sim_config(cfg.sim),
-                                        cfg.dagger.oracle_lateral_m, cfg.dagger.oracle_yaw_deg)
+    d, sim_cfg = cfg.dagger, expert_sim_config(cfg.sim)
+    man, offset = expert.plan_near_goal(scene, pose_xyyaw, sim_cfg, d.oracle_lateral_m, d.oracle_yaw_deg)
+    if man is None and d.oracle_pullout_m > 0:
+        man, offset = expert.plan_pullout(scene, pose_xyyaw, sim_cfg, d.oracle_pullout_m, d.oracle_lateral_m,
+                                          d.oracle_yaw_deg)
     if man is None:
         return None, None, SKIP_REASONS[1]
     if man.length < cfg.dagger.min_maneuver_m:
@@ -222,6 +227,7 @@ def label_one(job: LabelJob, cfg: Config) -> list[tuple[str, str]]:
     from jparking.sim.bev_map import BevGrid
     from jparking.sim import rig
     from jparking.sim.generate import write_task_folder
+    from jparking.sim.expert import PullOut
     from jparking.sim.scene import Scene
 
     scene = Scene.from_dict(job.scene)
@@ -244,7 +250,8 @@ def label_one(job: LabelJob, cfg: Config) -> list[tuple[str, str]]:
         frames = man.sample(cfg.sim.expert_speed / cfg.sim.record_hz)
         frames[0] = pose  # exactly the visited state (the maneuver's start agrees to < 1 mm)
         info = {**job.info, "replan": j, "visited_pose": [x, y, yaw], "visited_time_s": t,
-                "goal_offset": {"lateral_m": offset[0], "yaw_deg": offset[1]}}
+                "goal_offset": {"lateral_m": offset[0], "yaw_deg": offset[1]},
+                "forward_leg_m": float(man.leg.length) if isinstance(man, PullOut) else 0.0}
         # with rig randomisation on, each labelled task draws its own rig too (lot seed, re-plan)
         cam_cfg = rig.task_rig(cfg.sim, int(np.random.SeedSequence([scene.seed, j]).generate_state(1)[0]))
         path = write_task_folder(Path(job.folder), stem, scene, pose, man, frames, cfg.sim, info,
@@ -258,6 +265,11 @@ def moved_goal(task: str | Path) -> bool:
     """Whether a labelled task's oracle aimed off the parked pose (`label_state`)."""
     off = json.loads((Path(task) / "scene.json").read_text()).get("goal_offset") or {}
     return any(v != 0 for v in off.values())
+
+
+def pulled_forward(task: str | Path) -> bool:
+    """Whether a labelled task's oracle drove forward before reversing in (`label_state`)."""
+    return json.loads((Path(task) / "scene.json").read_text()).get("forward_leg_m", 0.0) > 0
 
 
 _CFG: dict = {}
@@ -295,6 +307,7 @@ def label(cfg: Config, jobs: Sequence[LabelJob], workers: int, progress: bool = 
     for what, _ in tried:
         counts[what] += 1
     counts["written with a moved goal"] = sum(moved_goal(p) for _, p in tried if p)
+    counts["written with a forward leg"] = sum(pulled_forward(p) for _, p in tried if p)
     return {"states": len(tried), "counts": counts, "tasks": [p for _, p in tried if p]}
 
 

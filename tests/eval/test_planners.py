@@ -1,8 +1,14 @@
-"""The model planner's clipping of a plan at the target (`eval.clip_plan_at_target`)."""
+"""The model planner's plan from the network's points: clipped at the target
+(`eval.clip_plan_at_target`), driven in reverse or in the directions read from it
+(`eval.plan_directions`)."""
+
+import dataclasses
 
 import numpy as np
 
-from jparking.eval.planners import clip_at_closest_approach
+from jparking.config import EvalConfig
+from jparking.eval.planners import clip_at_closest_approach, model_plan
+from jparking.sim.controller import split_path
 
 
 def _dense_closest(xy, point, n=20001):
@@ -39,3 +45,42 @@ def test_a_target_behind_the_start_leaves_only_the_start():
     xy = np.stack([-np.linspace(0, 2, 21), np.zeros(21)], axis=1)
     out = clip_at_closest_approach(xy, np.array([1.0, 0.0]))
     np.testing.assert_allclose(out, xy[:1])
+
+
+def _pull_forward_points():
+    """Points 0.3 m apart (as the network's): 1.2 m straight ahead, then back and round to the
+    left to a target 2 m behind and 1 m to the side; and a Bézier-like rounding of them."""
+    fwd = np.stack([0.3 * np.arange(1, 5), np.zeros(4)], axis=1)
+    t = np.linspace(0, 1, 12)[1:]
+    back = np.stack([1.2 - 3.2 * t, 1.0 * t ** 2], axis=1)
+    raw = np.concatenate([fwd, back])
+    smooth = np.stack([np.linspace(0.1, raw[-1, 0], 30), np.linspace(0.0, raw[-1, 1], 30)], axis=1)
+    return raw, smooth, raw[-1].copy()
+
+
+def test_reverse_plans_are_the_smoothed_points_driven_in_reverse():
+    raw, smooth, target = _pull_forward_points()
+    plan = model_plan(raw, smooth, target, EvalConfig())
+    assert not plan.read_directions and plan.yaw is None
+    np.testing.assert_allclose(plan.xy[0], [0.0, 0.0])
+    np.testing.assert_allclose(plan.xy[1:], smooth)  # the smoothed path ends at the target: nothing clipped
+    assert [s.direction for s in split_path(plan.xy, plan.yaw, read_directions=plan.read_directions)] == [-1]
+
+
+def test_path_directions_drive_raw_points_that_turn_back():
+    raw, smooth, target = _pull_forward_points()
+    cfg = dataclasses.replace(EvalConfig(), plan_directions="path")
+    plan = model_plan(raw, smooth, target, cfg)
+    assert plan.read_directions
+    np.testing.assert_allclose(plan.xy, np.concatenate([np.zeros((1, 2)), raw]))  # the cusp kept, not rounded off
+    assert [s.direction for s in split_path(plan.xy, None, read_directions=True)] == [1, -1]
+    # points that only reverse keep their smoothing
+    rev = raw[4:] - raw[4]
+    plan = model_plan(rev[1:], rev[1:], rev[-1], cfg)
+    np.testing.assert_allclose(plan.xy[1:], rev[1:])
+    assert [s.direction for s in split_path(plan.xy, None, read_directions=True)] == [-1]
+    # a turn back after the closest approach to the target is clipped away with the plan's end
+    over = np.concatenate([rev[1:], rev[-1:] + [[0.3, 0.0]]])
+    plan = model_plan(over, rev[1:], rev[-1], cfg)
+    np.testing.assert_allclose(plan.xy[1:], rev[1:], atol=1e-9)
+    assert [s.direction for s in split_path(plan.xy, None, read_directions=True)] == [-1]

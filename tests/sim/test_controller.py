@@ -6,8 +6,9 @@ import numpy as np
 import pytest
 
 from jparking.config import EvalConfig, SimConfig
+from jparking.geometry import wrap_angle
 from jparking.sim.car import Car, arc_step
-from jparking.sim.controller import Controller, relative_pose, split_path
+from jparking.sim.controller import DIRECTION_MIN_STEP, Controller, path_directions, relative_pose, split_path
 
 SIM, EVAL = SimConfig(), EvalConfig()
 
@@ -22,17 +23,18 @@ def reverse_arc(radius=6.0, straight=2.0, turn=math.pi / 2, left=True, start=(0.
     return np.array(poses)
 
 
-def drive(path_w, start, replan_hz=None, seconds=40.0):
+def drive(path_w, start, replan_hz=None, seconds=40.0, with_yaw=True):
     """Drive the car from `start` along world path `path_w` (M, 3); with `replan_hz`, re-send the
-    path's remainder in the current ego frame at that rate (what a planner does). Returns the
-    car and the per-step distance of the rear axle from the path."""
+    path's remainder in the current ego frame at that rate (what a planner does); without
+    `with_yaw` the plan is points only, its directions read from the path. Returns the car and
+    the per-step distance of the rear axle from the path."""
     car, ctl = Car(SIM, start), Controller(EVAL, SIM)
     errors, next_plan = [], 0.0
     for _ in range(int(seconds / SIM.dt)):
         if replan_hz is None and next_plan == 0.0 or replan_hz and car.time >= next_plan - 1e-9:
             k = int(np.argmin(np.linalg.norm(path_w[:, :2] - car.pose[:2], axis=1)))
             ego = np.array([relative_pose(car.pose, p) for p in path_w[k:]])
-            ctl.set_plan(ego[:, :2], ego[:, 2], car.odometry)
+            ctl.set_plan(ego[:, :2], ego[:, 2] if with_yaw else None, car.odometry, read_directions=not with_yaw)
             next_plan = car.time + (1.0 / replan_hz if replan_hz else math.inf)
         car.step(ctl.step(car.odometry, car.v, car.steer, SIM.dt))
         errors.append(np.linalg.norm(path_w[:, :2] - car.pose[:2], axis=1).min())
@@ -78,6 +80,44 @@ def test_path_with_a_cusp_is_driven_in_both_gears():
     car, err = drive(path, path[0])
     assert err.max() < 0.1
     assert np.linalg.norm(car.pose[:2] - path[-1, :2]) < 0.05
+
+
+def _pull_forward_then_reverse():
+    fwd = [(0.0, 0.0, 0.0)]
+    for _ in range(10):
+        fwd.append(arc_step(*fwd[-1], 0.1, 1 / 6.0))  # 1 m forward, turning left
+    back = reverse_arc(radius=6.0, turn=math.radians(60), left=False, start=fwd[-1])
+    return np.concatenate([np.array(fwd), back[1:]]), len(fwd) - 1
+
+
+def test_directions_read_from_a_path_without_yaw():
+    path, cusp = _pull_forward_then_reverse()
+    dirs = path_directions(path[:, :2])
+    assert dirs.tolist() == [1] * cusp + [-1] * (len(path) - 1 - cusp)
+    # every step reversing; a plan that starts reversing and pulls forward after 1 m
+    assert path_directions(path[cusp:, :2]).tolist() == [-1] * (len(path) - 1 - cusp)
+    assert path_directions(path[cusp::-1, :2]).tolist() == [-1] * cusp
+    back_then_fwd = np.concatenate([path[cusp::-1, :2], path[1:cusp + 1, :2]])
+    assert path_directions(back_then_fwd).tolist() == [-1] * cusp + [1] * cusp
+    # steps shorter than DIRECTION_MIN_STEP set nothing: noise at the start or a wiggle at a plan's end
+    tiny = 0.4 * DIRECTION_MIN_STEP
+    noisy = np.array([[0.0, 0.0], [tiny, 0.0], [-0.3, 0.0], [-0.6, 0.0], [-0.6 + tiny, 0.0], [-0.9, 0.0]])
+    assert path_directions(noisy).tolist() == [-1] * 5
+    assert path_directions(np.array([[0.0, 0.0], [tiny, 0.0]])).tolist() == [-1]
+    assert path_directions(np.array([[0.0, 0.0], [tiny, 0.0]]), default_direction=1).tolist() == [1]
+    segments = split_path(path[:, :2], None, read_directions=True)
+    assert [s.direction for s in segments] == [1, -1]
+    assert [s.direction for s in split_path(path[:, :2], None)] == [-1]  # reverse throughout unless asked
+
+
+def test_points_with_a_cusp_are_driven_in_both_gears():
+    """A plan of points only (as the network gives), pulling forward 1 m before reversing: with
+    its directions read from the path the car drives both legs and stops on the end."""
+    path, cusp = _pull_forward_then_reverse()
+    car, err = drive(path, path[0], replan_hz=EVAL.trajectory_pub_frequency, with_yaw=False)
+    assert err.max() < 0.1
+    assert np.linalg.norm(car.pose[:2] - path[-1, :2]) < 0.05
+    assert abs(math.degrees(wrap_angle(car.yaw - path[-1, 2]))) < 2.0
 
 
 def test_no_path_brakes_and_holds():

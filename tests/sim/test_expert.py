@@ -187,3 +187,36 @@ def test_oracle_aims_off_the_parked_pose_only_when_it_must():
     exact = expert.plan_maneuver(scene, start, CFG)
     man, offset = expert.plan_near_goal(scene, start, CFG, 0.3, 6.0)
     assert exact is not None and offset == (0.0, 0.0) and man.length == pytest.approx(exact.length)
+
+
+def test_pullout_drives_forward_then_reverses_in_where_nothing_else_does():
+    """Turned 25° in the slot's mouth, 1 m out: no reverse-in maneuver, not even with room across
+    the slot; the oracle pulls forward on the shortest leg that works and reverses in from there."""
+    scene = generate_scene(0, "A", CFG)
+    goal = scene.target_pose(CFG)
+    c, s = math.cos(goal[2]), math.sin(goal[2])
+    askew = np.array([goal[0] + 1.0 * c - 0.2 * s, goal[1] + 1.0 * s + 0.2 * c, goal[2] + math.radians(25.0)])
+    assert expert.plan_near_goal(scene, askew, CFG, 0.3, 6.0) == (None, None)
+    assert expert.plan_pullout(scene, askew, CFG, 1.0) == (None, None)  # legs of 0.5 and 1 m are not enough
+    man, offset = expert.plan_pullout(scene, askew, CFG, 3.0)
+    assert offset == (0.0, 0.0) and man.leg.length in expert.pullout_legs(3.0)
+    assert expert.pullout_legs(3.0) == [0.5, 1.0, 1.5, 2.0, 2.5, 3.0]
+    # no shorter leg of any kind works
+    shorter = [(L, k) for L in expert.pullout_legs(man.leg.length - 0.5) for k in "SLR"]
+    for length, kind in shorter:
+        leg = expert.Segments(tuple(askew), (kind,), (length,), R_MIN * expert.RADIUS_SCALES[0])
+        assert expert.plan_near_goal(scene, leg.end, CFG, 0.0, 0.0) == (None, None) or \
+            vehicle.collisions(scene, leg.poses(np.arange(0.0, length, 0.05)), CFG, expert.MIN_MARGIN).any()
+    poses = man.sample(CFG.path_step)
+    np.testing.assert_allclose(poses[0], askew, atol=1e-9)
+    np.testing.assert_allclose(poses[-1], goal, atol=1e-6)
+    assert man.length == pytest.approx(man.leg.length + man.rest.length)
+    assert not vehicle.collisions(scene, poses, CFG, 0.0).any()
+    # forward along the heading up to the cusp, against it after
+    d = np.diff(poses[:, :2], axis=0)
+    along = np.einsum("nd,nd->n", d, np.stack([np.cos(poses[:-1, 2]), np.sin(poses[:-1, 2])], -1))
+    n_leg = int(np.sum(along > 0))
+    assert np.all(along[:n_leg] > 0) and np.all(along[n_leg:] < 0)
+    assert np.hypot(*d[:n_leg].T).sum() == pytest.approx(man.leg.length, abs=1e-6)
+    ds = np.hypot(*d.T)
+    assert ds.max() <= CFG.path_step * 1.005

@@ -111,19 +111,27 @@ def test_labelled_tasks_start_at_the_visited_pose_and_end_parked(rollouts, tmp_p
         assert np.allclose(s0.target, [c0 * dx + s0_ * dy, -s0_ * dx + c0 * dy], atol=1e-4)
 
 
+def _askew_job(cfg, tmp_path, out_m, lateral_m, yaw_deg):
+    """A labelling job of one state in lot 0 of scene A: the parked pose moved `out_m` out of
+    the slot along its axis and `lateral_m` across it, turned by `yaw_deg`. Returns (scene, the
+    parked pose, that state, the job)."""
+    from jparking.sim.scene import generate_scene
+
+    scene = generate_scene(0, "A", cfg.sim)
+    goal = scene.target_pose(cfg.sim)
+    c, s = math.cos(goal[2]), math.sin(goal[2])
+    askew = (goal[0] + out_m * c - lateral_m * s, goal[1] + out_m * s + lateral_m * c, goal[2] + math.radians(yaw_deg))
+    job = dagger.LabelJob(str(tmp_path / "train" / "scene_A"), "dagger_r01_e0000", scene.to_dict(),
+                          ((1, *askew, 1.0),), 1, {"split": "train", "dagger_round": 1})
+    return scene, goal, askew, job
+
+
 def test_oracle_labels_askew_states_with_a_moved_goal(tmp_path):
     """A car askew in the slot's mouth: the exact oracle skips it; given room across the slot
     it writes a task whose last frame (and parking goal) is the parked pose moved by the
     recorded offset, which the reader reads."""
-    from jparking.sim.scene import generate_scene
-
     cfg = _cfg()
-    scene = generate_scene(0, "A", cfg.sim)
-    goal = scene.target_pose(cfg.sim)
-    c, s = math.cos(goal[2]), math.sin(goal[2])
-    askew = (goal[0] + 1.5 * c - 0.35 * s, goal[1] + 1.5 * s + 0.35 * c, goal[2] + math.radians(10.0))
-    job = dagger.LabelJob(str(tmp_path / "train" / "scene_A"), "dagger_r01_e0000", scene.to_dict(),
-                          ((1, *askew, 1.0),), 1, {"split": "train", "dagger_round": 1})
+    scene, goal, _, job = _askew_job(cfg, tmp_path, out_m=1.5, lateral_m=0.35, yaw_deg=10.0)
     exact = dagger.label(cfg, [job], workers=1, progress=False)
     assert exact["counts"]["no oracle maneuver"] == 1 and exact["tasks"] == []
     room = _cfg("dagger.oracle_lateral_m=0.3", "dagger.oracle_yaw_deg=6")
@@ -144,6 +152,36 @@ def test_oracle_labels_askew_states_with_a_moved_goal(tmp_path):
     assert abs((park["yaw"] - math.degrees(goal[2]) - dpsi + 180) % 360 - 180) < 0.05
     samples, skips = read_task(task, cfg.data)
     assert skips == [] and len(samples) >= 1
+
+
+def test_oracle_pulls_forward_where_no_reverse_in_maneuver_exists(tmp_path):
+    """Turned 25° in the slot's mouth: skipped by the reverse-only oracle; with a forward leg
+    allowed, a task whose frames pull forward from the visited pose and reverse into the
+    parked pose, read back with no skips, and whose first sample's points turn back once —
+    the cusp that the controller reads from the points (`path_directions`)."""
+    from jparking.sim.controller import path_directions
+
+    cfg = _cfg()
+    _, goal, askew, job = _askew_job(cfg, tmp_path, out_m=1.0, lateral_m=0.2, yaw_deg=25.0)
+    assert dagger.label(cfg, [job], workers=1, progress=False)["counts"]["no oracle maneuver"] == 1
+    pull = _cfg("dagger.oracle_pullout_m=3", "eval.plan_directions=path")
+    got = dagger.label(pull, [job], workers=1, progress=False)
+    assert got["counts"]["written"] == got["counts"]["written with a forward leg"] == 1
+    task = Path(got["tasks"][0])
+    leg = json.loads((task / "scene.json").read_text())["forward_leg_m"]
+    assert 0 < leg <= 3
+    frames = [json.loads(f.read_text()) for f in sorted((task / "measurements").glob("*.json"))]
+    xy = np.array([[f["x"], f["y"]] for f in frames])
+    np.testing.assert_allclose(xy[0], askew[:2], atol=1e-6)
+    np.testing.assert_allclose(xy[-1], goal[:2], atol=1e-3)
+    heading = math.radians(frames[0]["yaw"])
+    assert (xy[1] - xy[0]) @ (math.cos(heading), math.sin(heading)) > 0  # the first step drives forward
+    samples, skips = read_task(task, cfg.data)
+    assert skips == [] and samples[0].frame == 0
+    first = samples[0]
+    points = np.concatenate([np.zeros((1, 2)), first.points[:first.num_points]])
+    dirs = path_directions(points)
+    assert dirs[0] == 1 and dirs[-1] == -1 and np.count_nonzero(np.diff(dirs)) == 1
 
 
 def test_mixing_picks_the_oracle_with_probability_beta(rollouts):
