@@ -71,6 +71,10 @@ eval:
   episodes: 150
   # One process: each extra worker would compile the network again on 2 cores.
   workers: 1
+  # Re-plan twice a second (the reference: once). Measured on 150 validation-split episodes
+  # (docs/dagger.md, "Re-planning twice a second"): the same round-1 checkpoint parks 74.0%
+  # against 63.3% at 1 Hz, and with its DAgger round rolled out at 2 Hz as well 79.3%.
+  trajectory_pub_frequency: 2.0
 dagger:
   # One DAgger round after the behaviour-cloning run (docs/dagger.md): 30 roll-outs on
   # training-split worlds, up to 3 oracle-labelled states each, 2 epochs over the aggregate at
