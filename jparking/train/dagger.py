@@ -261,15 +261,12 @@ def label_one(job: LabelJob, cfg: Config) -> list[tuple[str, str]]:
     return out
 
 
-def moved_goal(task: str | Path) -> bool:
-    """Whether a labelled task's oracle aimed off the parked pose (`label_state`)."""
-    off = json.loads((Path(task) / "scene.json").read_text()).get("goal_offset") or {}
-    return any(v != 0 for v in off.values())
-
-
-def pulled_forward(task: str | Path) -> bool:
-    """Whether a labelled task's oracle drove forward before reversing in (`label_state`)."""
-    return json.loads((Path(task) / "scene.json").read_text()).get("forward_leg_m", 0.0) > 0
+def oracle_aids(task: str | Path) -> tuple[bool, bool]:
+    """Whether a labelled task's oracle aimed off the parked pose, and whether it drove forward
+    before reversing in (`label_state`), from the task's scene.json."""
+    info = json.loads((Path(task) / "scene.json").read_text())
+    off = info.get("goal_offset") or {}
+    return any(v != 0 for v in off.values()), info.get("forward_leg_m", 0.0) > 0
 
 
 _CFG: dict = {}
@@ -306,8 +303,9 @@ def label(cfg: Config, jobs: Sequence[LabelJob], workers: int, progress: bool = 
     counts = {"written": 0, **{r: 0 for r in SKIP_REASONS}}
     for what, _ in tried:
         counts[what] += 1
-    counts["written with a moved goal"] = sum(moved_goal(p) for _, p in tried if p)
-    counts["written with a forward leg"] = sum(pulled_forward(p) for _, p in tried if p)
+    aids = [oracle_aids(p) for _, p in tried if p]
+    counts["written with a moved goal"] = sum(moved for moved, _ in aids)
+    counts["written with a forward leg"] = sum(forward for _, forward in aids)
     return {"states": len(tried), "counts": counts, "tasks": [p for _, p in tried if p]}
 
 
