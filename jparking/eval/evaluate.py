@@ -53,6 +53,22 @@ def _run_chunk(offset: int, specs: Sequence[EpisodeSpec]) -> tuple[int, list[Epi
                                 record_frames=lambda s: _frame_key(s) in frames)
 
 
+def episode_chunks(specs: Sequence[EpisodeSpec], size: int) -> list[tuple[int, list[EpisodeSpec]]]:
+    """(offset into `specs`, up to `size` consecutive specs of one ablation) chunks, the lockstep
+    batches of `run_episodes`, in the order they run: by their first episode, so that where
+    `specs` holds the same episodes sighted and ablated (a blind check), a chunk of ablated
+    episodes runs right after the sighted chunk of the same lots and renders them with its
+    textures (`renderer.scene_textures`)."""
+    out, start = [], 0
+    while start < len(specs):
+        end = start + 1
+        while end < len(specs) and end - start < size and specs[end].ablation == specs[start].ablation:
+            end += 1
+        out.append((start, list(specs[start:end])))
+        start = end
+    return sorted(out, key=lambda c: c[1][0].index)  # stable: the sighted chunk of a tie first
+
+
 def run_closed_loop(cfg: Config, planner_kind: str, variables, specs: Sequence[EpisodeSpec], *,
                     workers: int = 1, gif_episodes: int = 2, progress: bool = True) -> list[EpisodeResult]:
     """Run `specs` and return their results in the order of `specs`, with frames for the first
@@ -66,7 +82,7 @@ def run_closed_loop(cfg: Config, planner_kind: str, variables, specs: Sequence[E
                          "look at the cameras")
     chunk = MODEL_CHUNK if planner_kind == "model" else EXPERT_CHUNK
     chunk = max(min(chunk, -(-len(specs) // max(workers, 1))), 1)
-    chunks = [(i, list(specs[i:i + chunk])) for i in range(0, len(specs), chunk)]
+    chunks = episode_chunks(specs, chunk)
     frame_specs = frozenset(_frame_key(s) for s in specs[:gif_episodes])
     bar = None
     if progress:

@@ -38,6 +38,7 @@ The buffers `frustum`, `bev_*` and the unused ResNet `layer4` have no counterpar
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import math
 from typing import Any
@@ -48,7 +49,7 @@ import jax.numpy as jnp
 import numpy as np
 from flax import linen as nn
 
-from jparking.config import Config
+from jparking.config import Config, DataConfig
 from jparking.kernels import resolve as resolve_kernels
 from jparking.tokens import detokenize
 from jparking.models.bev_encoder import BevEncoder
@@ -289,7 +290,25 @@ def headings(points_bp2: jax.Array) -> jax.Array:
 def make_plan_fn(cfg: Config, use_cache: bool = True):
     """A jitted `plan(variables, images, intrinsics, extrinsics, target) -> PlanOutput` (eval mode).
 
-    `target` is (B, 2) ego metres, or (B, 3) with the parked heading for `target_shape: oriented`."""
+    `target` is (B, 2) ego metres, or (B, 3) with the parked heading for `target_shape: oriented`.
+    One function per network (cfg.model and the token settings of cfg.data) and process: the
+    planners of one process — a closed-loop learning round's roll-outs, its evaluations, the
+    held-out evaluation — share its compilations instead of compiling the same program again."""
+    # the network reads cfg.model and cfg.data only; where the data lies and how it is loaded
+    # change nothing it computes
+    loader = ("data_dir", "num_workers", "prefetch_buffer", "read_threads", "on_bad_sample")
+    key = (cfg.model, dataclasses.replace(cfg.data, **{k: getattr(DataConfig, k) for k in loader}), use_cache)
+    if key not in _PLAN_FNS:
+        _PLAN_FNS[key] = _plan_fn(cfg, use_cache)
+        while len(_PLAN_FNS) > 8:
+            _PLAN_FNS.pop(next(iter(_PLAN_FNS)))
+    return _PLAN_FNS[key]
+
+
+_PLAN_FNS: dict = {}
+
+
+def _plan_fn(cfg: Config, use_cache: bool):
     model = ParkingModel(cfg)
     p = cfg.data.num_points
 

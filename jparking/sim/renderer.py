@@ -32,7 +32,9 @@ How a frame is made, per camera (front, left, right, rear):
 
 from __future__ import annotations
 
+import json
 import math
+from collections import OrderedDict
 
 import cv2
 import numpy as np
@@ -64,16 +66,9 @@ class Renderer:
         self.K, self.cam2veh = ks, c2v
         self.texture_res = float(texture_res)
         self.levels = int(levels)
-        rng = np.random.default_rng(scene.texture_seed)
-
         # textures (world rasters, lighting baked in) and their pyramids
-        self.ground_tex = ground_texture(scene, texture_res, rng)
-        self.planes = [("ground", 0.0, _pyramid(self.ground_tex, levels), texture_res)]
-        if scene.kind == "underground":
-            ceil_res = 0.05
-            self.planes.append(("ceiling", scene.ceiling_height,
-                                _pyramid(ceiling_texture(scene, ceil_res, rng), 3), ceil_res))
-        self.far_color = tuple(float(v) for v in self.ground_tex[:8, :8].reshape(-1, 3).mean(0))
+        self.ground_tex, planes, self.far_color = scene_textures(scene, self.texture_res, self.levels)
+        self.planes = list(planes)
 
         # boxes: corners, face normals and shaded face colours (static)
         self.boxes = list(scene.obstacles)
@@ -403,6 +398,36 @@ def _depth_order(foot: np.ndarray, sep: np.ndarray, cam_xy: np.ndarray) -> np.nd
         done[ready] = True
         waits = waits - hides[:, ready].sum(1)
     return np.asarray(order, np.int64)
+
+
+# The textures of the last few lots: an evaluation renders each lot twice, sighted and with its
+# cameras ablated (another rig, the same world), one right after the other. 0: none kept.
+_TEXTURES: OrderedDict = OrderedDict()
+TEXTURE_CACHE = 16
+
+
+def scene_textures(scene: Scene, texture_res: float, levels: int):
+    """(ground texture, [(plane, height, pyramid, texels m)], far colour) of `scene`: a function
+    of the lot alone (its texture seed and layout), made once for the last `TEXTURE_CACHE`
+    lots of this process and shared, read-only, by their renderers."""
+    key = (json.dumps(scene.to_dict(), sort_keys=True), float(texture_res), int(levels))
+    if key in _TEXTURES:
+        _TEXTURES.move_to_end(key)
+        return _TEXTURES[key]
+    rng = np.random.default_rng(scene.texture_seed)
+    ground = ground_texture(scene, texture_res, rng)
+    planes = [("ground", 0.0, _pyramid(ground, levels), texture_res)]
+    if scene.kind == "underground":
+        ceil_res = 0.05
+        planes.append(("ceiling", scene.ceiling_height, _pyramid(ceiling_texture(scene, ceil_res, rng), 3), ceil_res))
+    for _, _, pyr, _ in planes:
+        for level in pyr:
+            level.flags.writeable = False
+    made = (ground, tuple(planes), tuple(float(v) for v in ground[:8, :8].reshape(-1, 3).mean(0)))
+    _TEXTURES[key] = made
+    while len(_TEXTURES) > TEXTURE_CACHE:
+        _TEXTURES.popitem(last=False)
+    return made
 
 
 def _pyramid(tex: np.ndarray, levels: int) -> list[np.ndarray]:

@@ -1,5 +1,6 @@
 """Closed-loop episodes: outcomes of planners that cannot park, and the expert upper bound."""
 
+import dataclasses
 import math
 import time
 
@@ -89,3 +90,16 @@ def test_worker_pool_gives_the_same_outcomes_as_one_process():
     two = run_closed_loop(CFG, "expert", None, specs, workers=2, gif_episodes=0, progress=False)
     assert [r.spec.index for r in two] == [0, 1, 2, 3]
     assert [r.outcome for r in one] == [r.outcome for r in two]
+
+
+def test_blind_check_chunks_follow_their_sighted_chunks():
+    from jparking.eval.evaluate import episode_chunks
+
+    specs = make_episodes(CFG, 10, seed=CFG.eval.seed)
+    blind = [dataclasses.replace(s, ablation="sky") for s in specs]
+    chunks = episode_chunks(specs + blind, 4)
+    # never a chunk mixing sighted and ablated episodes; each sighted chunk then its blind twin
+    assert [(off, [s.index for s in c], c[0].ablation) for off, c in chunks] == [
+        (0, [0, 1, 2, 3], "none"), (10, [0, 1, 2, 3], "sky"), (4, [4, 5, 6, 7], "none"), (14, [4, 5, 6, 7], "sky"),
+        (8, [8, 9], "none"), (18, [8, 9], "sky")]
+    assert [off for off, _ in episode_chunks(specs, 4)] == [0, 4, 8]

@@ -128,3 +128,23 @@ def test_bev_seg_head_adds_only_its_own_parameters():
     out = jax.eval_shape(lambda v, b: ParkingModel(on).apply(v, b, train=False), variables,
                          jax.eval_shape(lambda: dummy_batch(on, 2)))
     assert out["bev_logits"].shape == (2, 200, 200, 3) and out["bev_logits"].dtype == jnp.float32
+
+
+def test_planners_of_one_network_share_one_plan_function():
+    """One jitted function (so one compilation per input shape) per network and process: the
+    roll-outs, the per-round and the held-out evaluations of a closed-loop learning run differ
+    in where their data lies and how they train, not in what the network computes."""
+    import dataclasses
+
+    cfg = load_config(ROOT / "configs" / "tiny.yaml")
+    elsewhere = cfg.replace(data=dataclasses.replace(cfg.data, data_dir="/somewhere", num_workers=1),
+                            train=dataclasses.replace(cfg.train, epochs=7, learning_rate=1e-5))
+    assert make_plan_fn(elsewhere) is make_plan_fn(cfg)
+    assert make_plan_fn(cfg, use_cache=False) is not make_plan_fn(cfg)
+    other_net = cfg.replace(model=dataclasses.replace(cfg.model, tf_de_layers=cfg.model.tf_de_layers + 1))
+    assert make_plan_fn(other_net) is not make_plan_fn(cfg)
+    other_tokens = cfg.replace(data=dataclasses.replace(cfg.data, num_points=cfg.data.num_points - 1))
+    assert make_plan_fn(other_tokens) is not make_plan_fn(cfg)
+    # a network whose config is only valid with its training settings (the BEV head and its loss)
+    seg = load_config(ROOT / "configs" / "tiny.yaml", ["model.bev_seg_head=true", "train.bev_seg_weight=1.0"])
+    assert make_plan_fn(seg) is not make_plan_fn(cfg)

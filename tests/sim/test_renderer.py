@@ -111,3 +111,25 @@ def test_lines_cars_and_sky_or_ceiling_are_visible(kind):
         assert top[2] > top[0]  # bluish sky
     else:
         assert top.mean() < 200
+
+
+def test_a_lots_textures_are_made_once_and_shared_unchanged():
+    """The sighted and the ablated renderers of one lot (another rig) share its textures; a
+    renderer made after the cache was emptied draws exactly the same image, and marking one
+    renderer's ground changes no other."""
+    from jparking.sim import renderer as rmod
+
+    scene = generate_scene(3, "B")
+    pose = np.array([*scene.target_pose()[:2] + np.array([0.0, 6.0]), 0.0])
+    rmod._TEXTURES.clear()
+    first = Renderer(scene, None, render_size=(160, 90))
+    other_rig = Renderer(generate_scene(3, "B"), RIG_SMALL, render_size=(160, 90))  # the same lot, rebuilt
+    assert other_rig.planes[0][2][0] is first.planes[0][2][0] and len(rmod._TEXTURES) == 1
+    image = first.render(pose)
+    rmod._TEXTURES.clear()
+    fresh = Renderer(scene, None, render_size=(160, 90))
+    assert fresh.planes[0][2][0] is not first.planes[0][2][0]
+    assert np.array_equal(fresh.render(pose), image)
+    fresh.mark_ground(pose[:2] + np.array([0.0, -4.0]), 1.0)
+    assert np.array_equal(Renderer(scene, None, render_size=(160, 90)).render(pose), image)
+    assert not first.planes[0][2][0].flags.writeable
