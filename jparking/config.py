@@ -507,6 +507,9 @@ class DaggerConfig:
     # last one included (where a failing episode went wrong); a state the oracle cannot plan
     # from gives way to the next re-plan, latest first (docs/dagger.md).
     states_per_episode: int = 3
+    # The same for a roll-out that did not park (a collision, a stop outside or askew, a
+    # time-out): where the policy went wrong there is more to label. 0: states_per_episode.
+    states_per_failed_episode: int = 0
     # A state whose oracle maneuver is shorter than this (m) is not written (nothing to learn:
     # the car is parked, or nearly).
     min_maneuver_m: float = 1.0
@@ -538,7 +541,8 @@ class DaggerConfig:
     def __post_init__(self):
         _positive(self, "rollout_episodes", "states_per_episode", "epochs_per_round", "lr_scale",
                   "eval_episodes")
-        _nonnegative(self, "rounds", "min_maneuver_m", "oracle_lateral_m", "oracle_yaw_deg", "oracle_pullout_m")
+        _nonnegative(self, "rounds", "states_per_failed_episode", "min_maneuver_m", "oracle_lateral_m",
+                     "oracle_yaw_deg", "oracle_pullout_m")
         for name in ("beta", "beta_decay"):
             if not 0.0 <= getattr(self, name) <= 1.0:
                 _fail(self, name, getattr(self, name), "a fraction in [0, 1]")

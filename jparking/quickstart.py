@@ -12,7 +12,7 @@ the aggregate (docs/dagger.md). The round evaluated is the one that parked most 
 validation-split worlds of the per-round evaluation (a tie: the later one). Every stage resumes:
 the dataset is generated once (a task at a time, so an interrupted generation continues),
 training continues from its latest checkpoint, and the evaluation is redone only when the
-checkpoint (or --episodes / --blind-check) changed.
+checkpoint or a closed-loop setting (eval.*, --episodes, --blind-check) changed.
 The evaluation runs every held-out episode twice, sighted and with the cameras ablated
 (--blind-check, default the sky rig), so that the report shows what the cameras are worth
 (docs/metrics.md). Prints the Table-I-style report and the paths of the pictures.
@@ -53,7 +53,7 @@ def main(argv=None) -> int:
 
     from jparking.eval import run_evaluation
     from jparking.train.checkpoint import load_for_inference, resolve_checkpoint
-    from jparking.train.dagger import Interrupted, best_round, round_dir, run_dagger
+    from jparking.train.dagger import Interrupted, best_round, eval_stamp, round_dir, run_dagger
     from jparking.train.trainer import NonFiniteLoss
 
     workdir = Path(args.workdir)
@@ -79,16 +79,19 @@ def main(argv=None) -> int:
     print(f"[3/3 evaluate] round {best}: the best on {records[0]['episodes']} validation-world episodes "
           f"(PSR {val_psr})", flush=True)
     blind_check = None if args.blind_check == "none" else args.blind_check
-    stamp = {"checkpoint": str(step_dir), "episodes": args.episodes or cfg.eval.episodes, "blind_check": blind_check}
+    # redone when the checkpoint or a closed-loop setting (eval.*, --episodes, --blind-check) changed
+    stamp = {"checkpoint": str(step_dir), "episodes": args.episodes or cfg.eval.episodes, "blind_check": blind_check,
+             "eval": eval_stamp(cfg, "eval")}
     done = out / "report.json"
     if done.is_file() and json.loads(done.read_text()).get("meta", {}).get("quickstart") == stamp:
         print(f"[3/3 evaluate] up to date: {done}")
     else:
         print(f"[3/3 evaluate] closed loop on held-out worlds, checkpoint {run.name}/{step_dir.name}", flush=True)
-        cfg, variables = load_for_inference(run, "best")
-        run_evaluation(cfg, "model", variables, out, episodes=args.episodes,
-                                data_dir=str(workdir / "data"), open_loop=True, checkpoint=str(step_dir),
-                                meta={"quickstart": stamp}, blind_check=blind_check)
+        # the round's network, this command's closed-loop settings
+        saved, variables = load_for_inference(run, "best")
+        run_evaluation(saved.replace(eval=cfg.eval), "model", variables, out, episodes=args.episodes,
+                       data_dir=str(workdir / "data"), open_loop=True, checkpoint=str(step_dir),
+                       meta={"quickstart": stamp}, blind_check=blind_check)
     print((out / "report.md").read_text())
     pictures = sorted(str(p) for p in out.glob("*.png")) + sorted(str(p) for p in out.glob("*.gif"))
     if (workdir / "dagger.png").is_file():

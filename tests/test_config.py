@@ -169,6 +169,7 @@ def test_parkinge2e_process_dim_is_width_height(tmp_path):
      r"dagger.oracle_lateral_m = 0.35 with oracle_yaw_deg = 12.0: the goal's footprint centre moves up to 0.63 m"),
     ("eval: {plan_directions: forward}", r"eval.plan_directions = 'forward': expected one of \['reverse', 'path'\]"),
     ("dagger: {oracle_pullout_m: -1}", r"dagger.oracle_pullout_m = -1.0: expected a non-negative"),
+    ("dagger: {states_per_failed_episode: -2}", r"dagger.states_per_failed_episode = -2: expected a non-negative"),
     ("dagger: {oracle_pullout_m: 2}",
      r"dagger.oracle_pullout_m = 2.0 with eval.plan_directions = 'reverse': expected eval.plan_directions = 'path'"),
 ])

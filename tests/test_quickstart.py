@@ -1,6 +1,7 @@
 """The main job end to end in a real subprocess, on the tiny config: synthetic data -> train ->
 one closed-loop learning round -> closed-loop evaluation, the report and pictures written; a
-second run continues (nothing is regenerated, rolled out, relabelled, retrained or re-evaluated)."""
+second run continues (nothing is regenerated, rolled out, relabelled, retrained or re-evaluated);
+a third with other closed-loop settings evaluates again with them, and trains nothing."""
 
 import json
 import subprocess
@@ -17,10 +18,10 @@ SETS = ["data.num_workers=0", "train.val_greedy_samples=4", "train.log_every_ste
         "dagger.eval_episodes=2"]
 
 
-def _quickstart(workdir):
+def _quickstart(workdir, *extra):
     cmd = [sys.executable, "-m", "jparking.quickstart", "--config", str(REPO / "configs" / "tiny.yaml"),
            "--workdir", str(workdir), "--episodes", "2"]
-    for s in SETS:
+    for s in [*SETS, *extra]:
         cmd += ["--set", s]
     r = subprocess.run(cmd, capture_output=True, text=True, timeout=900, cwd=REPO)
     assert r.returncode == 0, r.stderr[-3000:]
@@ -60,3 +61,16 @@ def test_quickstart_runs_end_to_end_and_resumes(tmp_path):
     assert [(wd / f).stat().st_mtime_ns for f in ("eval/report.json", "round_01/rollouts.json",
                                                  "round_01/labels.json")] == stamps
     assert trained_steps() == steps  # no training step was run again
+
+    # other closed-loop settings: both rounds and the held-out episodes are evaluated again with
+    # them (not with the settings saved beside the checkpoints), and nothing is trained again
+    out3 = _quickstart(wd, "eval.seed=2000000", "eval.trajectory_pub_frequency=2")
+    assert "[3/3 evaluate] closed loop" in out3
+    report = json.loads((wd / "eval" / "report.json").read_text())
+    assert report["meta"]["seed"] == 2000000
+    assert report["meta"]["quickstart"]["eval"]["trajectory_pub_frequency"] == 2
+    for r in ("round_00", "round_01"):
+        meta = json.loads((wd / r / "eval" / "report.json").read_text())["meta"]
+        assert meta["eval"]["trajectory_pub_frequency"] == 2 and meta["seed"] != 2000000
+    assert (wd / "round_01" / "rollouts.json").stat().st_mtime_ns == stamps[1]
+    assert trained_steps() == steps

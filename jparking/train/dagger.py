@@ -13,7 +13,8 @@ trains again. Here one round k >= 1 is
                 worlds (seed dagger.seed + k; lots of the "train" seed space, which no
                 validation or evaluation lot can have), with beta-mixing (`dagger.beta`): a
                 re-plan is the oracle's with probability beta·beta_decay^(k-1)
-    label       `dagger.states_per_episode` of the states the car was in when it re-planned,
+    label       `dagger.states_per_episode` (`states_per_failed_episode` for a roll-out that did
+                not park) of the states the car was in when it re-planned,
                 each with the oracle's maneuver from exactly that pose (the simulator's
                 reverse-in planner, which knows the lot); a state the oracle cannot plan from,
                 one in collision, or one whose maneuver is shorter than dagger.min_maneuver_m
@@ -33,7 +34,9 @@ data, evaluated the same way. Each stage leaves a file behind when it is complet
 labels.json, the run's final checkpoint, eval/report.json), so a killed run resumes at the stage
 it was in: the roll-outs are redone, the labelling skips the tasks already written (each is
 written whole or not at all), training resumes from its latest checkpoint with the same data
-order, and the dataset is the same as without the kill. <workdir>/metrics.jsonl holds one line
+order, and the dataset is the same as without the kill. A round's evaluation is made with the
+command's closed-loop settings (eval.*, dagger.eval_episodes / eval_seed) and made again when a
+resumed run changes them. <workdir>/metrics.jsonl holds one line
 per finished round and <workdir>/dagger.png plots PSR and collision rate per round with their
 95% intervals. The last round's run directory is an ordinary run: `python evaluate.py
 --workdir <workdir>/round_<R>` evaluates it on the held-out evaluation worlds.
@@ -47,7 +50,7 @@ import logging
 import multiprocessing as mp
 import os
 import sys
-from dataclasses import dataclass, replace
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Sequence
 
@@ -175,14 +178,21 @@ class LabelJob:
     info: dict
 
 
+def states_to_label(cfg: Config, outcome: str) -> int:
+    """How many states of a roll-out that ended in `outcome` are labelled."""
+    d = cfg.dagger
+    return d.states_per_failed_episode if outcome != "success" and d.states_per_failed_episode else d.states_per_episode
+
+
 def label_jobs(cfg: Config, rollouts: Sequence[dict], k: int, data_dir: Path) -> list[LabelJob]:
     jobs = []
     for ep in rollouts:
         poses = np.asarray(ep["plan_poses"], np.float64).reshape(-1, 4)
-        order = candidate_order(len(poses), cfg.dagger.states_per_episode)
+        n = states_to_label(cfg, ep["outcome"])
+        order = candidate_order(len(poses), n)
         jobs.append(LabelJob(str(Path(data_dir) / cfg.data.train_split / f"scene_{ep['scene_type']}"),
                              f"dagger_r{k:02d}_e{ep['index']:04d}", ep["scene"],
-                             tuple((j, *map(float, poses[j])) for j in order), cfg.dagger.states_per_episode,
+                             tuple((j, *map(float, poses[j])) for j in order), n,
                              {"split": "train", "dagger_round": k, "episode": ep["index"],
                               "rollout_outcome": ep["outcome"], "recovery": True}))
     return jobs
@@ -314,13 +324,25 @@ def label(cfg: Config, jobs: Sequence[LabelJob], workers: int, progress: bool = 
 # ----------------------------------------------------------------------------------------------
 
 
+def eval_stamp(cfg: Config, episodes: str = "dagger") -> dict:
+    """The closed-loop settings a report is made with, as its meta.eval records them: a report
+    whose stamp differs from the command's is made again. `episodes` "dagger": a round's
+    evaluation (dagger.eval_episodes / eval_seed, not eval.episodes / seed); "eval": a held-out
+    one. eval.workers changes no result, so it is left out."""
+    stamp = {k: v for k, v in asdict(cfg.eval).items() if k != "workers"}
+    if episodes == "dagger":
+        del stamp["episodes"], stamp["seed"]
+        stamp.update({"dagger.eval_episodes": cfg.dagger.eval_episodes, "dagger.eval_seed": cfg.dagger.eval_seed})
+    return json.loads(json.dumps(stamp))
+
+
 def evaluate_round(cfg: Config, variables, out_dir: Path, progress: bool = True) -> dict:
     """Closed-loop report of `variables` on the validation-split worlds of `dagger.eval_seed`."""
     from jparking.eval import run_evaluation
 
     return run_evaluation(cfg, "model", variables, out_dir, episodes=cfg.dagger.eval_episodes,
                           seed=cfg.dagger.eval_seed, split="val", workers=1, gif_episodes=0,
-                          progress=progress, meta={"split": "val"})
+                          progress=progress, meta={"split": "val", "eval": eval_stamp(cfg)})
 
 
 def round_record(k: int, report: dict, labels: dict | None, train_samples: int | None) -> dict:
@@ -444,12 +466,12 @@ def run_dagger(cfg: Config, workdir: str | Path, rounds: int | None = None, prog
                                   f"{last['total_steps']}; run the same command again to resume")
             _write_json(trained, {"round": k, "steps": last["step"], "train_samples": samples})
         samples = json.loads(trained.read_text())["train_samples"]
+        # evaluated with this command's settings (a resumed run may change eval.*), not the round's saved ones
         report_file = run / "eval" / "report.json"
-        if report_file.is_file():
-            report = json.loads(report_file.read_text())
-        else:
-            ecfg, variables = load_for_inference(run, "best")
-            report = evaluate_round(ecfg, variables, run / "eval", progress)
+        report = json.loads(report_file.read_text()) if report_file.is_file() else None
+        if report is None or report.get("meta", {}).get("eval") != eval_stamp(rcfg):
+            _, variables = load_for_inference(run, "best", cfg=rcfg)
+            report = evaluate_round(rcfg, variables, run / "eval", progress)
         records.append(round_record(k, report, labels, samples))
         (workdir / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in records))
         plot_rounds(records, workdir / "dagger.png")

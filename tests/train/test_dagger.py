@@ -62,6 +62,17 @@ def test_select_states():
     assert dagger.candidate_order(6, 2) == [1, 5, 4, 3, 2]
 
 
+def test_roll_outs_that_did_not_park_can_be_labelled_more_densely(rollouts, tmp_path):
+    _, eps = rollouts
+    parked, crashed = dict(eps[0], outcome="success"), dict(eps[1], outcome="collision")
+    for per_failure, want in ((0, [2, 2]), (5, [2, 5])):
+        cfg = _cfg(f"dagger.states_per_failed_episode={per_failure}")
+        jobs = dagger.label_jobs(cfg, [parked, crashed], 1, tmp_path)
+        assert [j.n for j in jobs] == want
+        # every re-plan after the start is still a candidate, in the same order
+        assert [c[0] for c in jobs[1].candidates] == dagger.candidate_order(len(crashed["plan_poses"]), want[1])
+
+
 def test_best_round_is_the_best_on_the_validation_worlds():
     recs = [{"round": 0, "psr": 73.3}, {"round": 1, "psr": 60.0}, {"round": 2, "psr": 66.7}]
     assert dagger.best_round(recs) == 0  # a round that made it worse is not evaluated
