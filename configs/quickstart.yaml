@@ -34,8 +34,8 @@ model:
   tf_de_ff: 256
   # The target as the reference gives it: a square around the slot's centre, no heading, so the
   # slot's heading and its neighbours can only come from the cameras. Measured (docs/dagger.md,
-  # 150 held-out episodes, one closed-loop round each): this square parks 60.7% sighted and
-  # 49.3% blind (cameras at the sky), +11.3 points [+2.6, +19.7]; jparking's option
+  # this file's recipe on 3 x 150 held-out episodes): this square parks 75.6% sighted and
+  # 63.6% blind (cameras at the sky), +12.0 points [+7.5, +16.4]; jparking's option
   # `oriented` (the parked car's rectangle, heading included) parked 55-74% in the runs there,
   # but as often blind as sighted: with the heading given, the network planned from the target
   # alone. Its failures are mostly headings: ~1/5 of episodes end in the slot >10° askew (PVR).
@@ -78,8 +78,8 @@ eval:
 dagger:
   # One DAgger round after the behaviour-cloning run (docs/dagger.md): 30 roll-outs on
   # training-split worlds, up to 3 oracle-labelled states each, 2 epochs over the aggregate at
-  # half the learning rate. Measured on 150 held-out episodes (docs/dagger.md): one run PSR
-  # 63.3% -> 74.0% (paired +10.7 points [+2.6, +18.4]; the same 2 epochs without the new states
-  # gave 64.7%), another 60.7% -> 55.3%. The quickstart evaluates the round with the best PSR on
-  # the validation worlds (dagger.eval_episodes). rounds: 0 is the plain run.
+  # half the learning rate. Measured on 150 validation-split episodes (docs/dagger.md, at 2 Hz):
+  # 63.3% -> 79.3% (an earlier 1-Hz recipe on held-out episodes: one run 63.3% -> 74.0%, another
+  # 60.7% -> 55.3%). The quickstart evaluates the round with the best PSR on the validation
+  # worlds (dagger.eval_episodes). rounds: 0 is the plain run.
   rounds: 1
