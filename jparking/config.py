@@ -391,6 +391,15 @@ class SimConfig:
     max_radius_scale: float = 1.6
     path_step: float = 0.1
     expert_speed: float = 1.0
+    # Room the expert leaves on its approach (jparking's; empty: the plain 10 cm margin on the
+    # whole path, the earlier datasets bit for bit): clearances in metres, largest first, that
+    # the part of a maneuver before its final straight into the slot should keep from every
+    # obstacle. Final straights of 3.0 and 3.5 m join the candidates; of them, in their usual
+    # order, the expert takes the first that keeps the largest of these clearances, else the
+    # first that keeps the next, and settles for the plain margin when none does. The oracle of
+    # closed-loop learning plans the same way. A learned planner imitates these paths: room
+    # beside the neighbour's corner is room for its own errors.
+    expert_clearance: tuple[float, ...] = ()
     record_hz: float = 10.0
     # Keep only tasks whose yaw change (last frame's yaw minus the first's, degrees, as the
     # reference computes it) lies strictly inside (min, max). (60, 120): the tasks the
@@ -436,6 +445,9 @@ class SimConfig:
         if self.rig_tilt_deg > 90.0 or self.rig_fov_deg >= 90.0:
             _fail(self, "rig_tilt_deg", (self.rig_tilt_deg, self.rig_fov_deg),
                   "rig_tilt_deg at most 90 and rig_fov_deg below 90 degrees")
+        c = self.expert_clearance
+        if any(not 0.0 < v <= 2.0 for v in c) or any(a <= b for a, b in zip(c, c[1:])):
+            _fail(self, "expert_clearance", c, "clearances in metres in (0, 2], largest first, each smaller than the one before")
         if not 1.0 <= self.min_radius_scale <= self.max_radius_scale:
             _fail(self, "min_radius_scale", self.min_radius_scale, "1 <= min_radius_scale <= max_radius_scale")
         if self.dt > 0.05:

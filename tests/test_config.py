@@ -155,6 +155,8 @@ def test_parkinge2e_process_dim_is_width_height(tmp_path):
     ("sim: {scenes: [A, D]}", r"sim.scenes = .*subset of A, B, C"),
     ("sim: {recovery_fraction: 1.5}", r"sim.recovery_fraction = 1.5: expected a fraction in \[0, 1\]"),
     ("sim: {yaw_change_deg: [120, 60]}", r"sim.yaw_change_deg = \(120.0, 60.0\): expected \(min, max\) degrees"),
+    ("sim: {expert_clearance: [0.2, 0.4]}", r"sim.expert_clearance = \(0.2, 0.4\): expected .* largest first"),
+    ("sim: {expert_clearance: [0.5, 0]}", r"sim.expert_clearance = \(0.5, 0.0\): expected clearances in metres in \(0, 2\]"),
     ("modle: {}", r"unknown section"),
     ("model: {bev_seg_head: true}", r"model.bev_seg_head = true with train.bev_seg_weight = 0.0: expected both on"),
     ("train: {bev_seg_weight: 0.5}", r"model.bev_seg_head = false with train.bev_seg_weight = 0.5"),

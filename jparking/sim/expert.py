@@ -31,6 +31,7 @@ from jparking.sim.scene import Scene
 
 TWO_PI = 2 * math.pi
 STRAIGHTS = (2.5, 2.0, 1.5, 1.0, 0.6, 0.3, 0.0)  # final straight lengths tried (m)
+LONG_STRAIGHTS = (3.5, 3.0)  # tried first as well when the expert seeks clearance (sim.expert_clearance)
 RADIUS_SCALES = (1.05, 1.15, 1.3, 1.5, 1.75, 1.0)  # × the minimum radius, tried in this order
 MAX_TURN = 1.6 * math.pi  # reject paths that loop around (total |turning| above this)
 MARGIN = 0.10  # clearance kept around the car while planning (m)
@@ -324,11 +325,16 @@ def _plan(scene: Scene, start_xyyaw, sim_cfg: SimConfig, rng, margin: float, goa
     # physical minimum last)
     lo_scale = sim_cfg.min_radius_scale
     scales = sorted({max(q, lo_scale) for q in RADIUS_SCALES if q > 1.0}) + ([1.0] if lo_scale > 1.0 else [])
-    groups = [[(q * r_min, st) for q in scales] for st in STRAIGHTS]
+    levels = tuple(v for v in sim_cfg.expert_clearance if v > margin)
+    straights = LONG_STRAIGHTS + STRAIGHTS if levels else STRAIGHTS
+    groups = [[(q * r_min, st) for q in scales] for st in straights]
     if rng is not None:
         groups.insert(0, [(float(rng.uniform(lo_scale, sim_cfg.max_radius_scale)) * r_min,
                            float(rng.uniform(1.0, 2.8)))])
     c, s = math.cos(goal[2]), math.sin(goal[2])
+    finish = (lambda m: _with_wobble(m, scene, sim_cfg, rng, margin, rects, r_min)) if rng is not None else (lambda m: m)
+    # with clearance levels: the first candidate keeping each level, and the first keeping none
+    kept: list[Maneuver | None] = [None] * (len(levels) + 1)
 
     for group in groups:
         cands = []
@@ -348,10 +354,21 @@ def _plan(scene: Scene, start_xyyaw, sim_cfg: SimConfig, rng, margin: float, goa
             poses = man.sample(0.05)
             if vehicle.collisions(scene, poses, sim_cfg, margin, rects).any():
                 continue
-            if rng is not None:
-                man = _with_wobble(man, scene, sim_cfg, rng, margin, rects, r_min)
-            return man
-    return None
+            if not levels:
+                return finish(man)
+            best = next((i for i, m in enumerate(kept) if m is not None), len(kept))
+            approach = man.poses(np.arange(0.0, man.length - man.straight, 0.05))
+            for i in range(min(best, len(levels))):
+                if not vehicle.collisions(scene, approach, sim_cfg, levels[i], rects).any():
+                    break
+            else:
+                i = len(levels)
+            if i == 0:
+                return finish(man)
+            if kept[i] is None:
+                kept[i] = man
+    found = next((m for m in kept if m is not None), None)
+    return None if found is None else finish(found)
 
 
 def _with_wobble(man: Maneuver, scene, sim_cfg, rng, margin, rects, r_min) -> Maneuver:

@@ -220,3 +220,29 @@ def test_pullout_drives_forward_then_reverses_in_where_nothing_else_does():
     assert np.hypot(*d[:n_leg].T).sum() == pytest.approx(man.leg.length, abs=1e-6)
     ds = np.hypot(*d.T)
     assert ds.max() <= CFG.path_step * 1.005
+
+
+def _approach_keeps(scene, man, clearance):
+    approach = man.poses(np.arange(0.0, man.length - man.straight, 0.05))
+    return not vehicle.collisions(scene, approach, CFG, clearance).any()
+
+
+def test_expert_clearance_keeps_room_on_the_approach():
+    """`sim.expert_clearance`: from starts where the plain expert's approach passes within 0.3 m
+    of a neighbour or a wall, the expert seeking clearance keeps 0.3 m and still parks; where no
+    candidate keeps any of the clearances it settles for the plain margin."""
+    wide = SimConfig(expert_clearance=(0.5, 0.4, 0.3, 0.2))
+    for st, seed in (("B", 4), ("B", 8), ("C", 2), ("C", 3), ("C", 1)):
+        scene = generate_scene(seed, st, CFG)
+        start = expert.sample_start(scene, np.random.default_rng(seed), CFG)
+        plain = expert.plan_maneuver(scene, start, CFG)
+        roomy = expert.plan_maneuver(scene, start, wide)
+        assert not _approach_keeps(scene, plain, 0.3), (st, seed)
+        _check_path(scene, roomy.sample(CFG.path_step), start, straight_poses=3)
+        assert _approach_keeps(scene, roomy, 0.3) == (seed != 1), (st, seed)
+        assert _approach_keeps(scene, roomy, expert.MARGIN)
+    # the generator's draws (with an rng) keep it as well
+    scene = generate_scene(4, "B", CFG)
+    rng = np.random.default_rng(4)
+    start = expert.sample_start(scene, rng, CFG)
+    assert _approach_keeps(scene, expert.plan_maneuver(scene, start, wide, rng=rng), 0.3)
