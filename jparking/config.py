@@ -214,6 +214,12 @@ class ModelConfig:
     # cell's label (free, occupied, target slot) of the simulator's bev_gt maps; trained with
     # weight train.bev_seg_weight, scored in validation (docs/metrics.md).
     bev_seg_head: bool = False
+    # An auxiliary target-heading head (jparking's, likewise off in the reference's network): a
+    # 1x1 conv to 8 channels, flatten, Dense 64, ReLU, Dense 2 on the fused BEV map the decoder
+    # reads, predicting (cos, sin) of the parked heading in the ego frame, the one thing the
+    # square target leaves to the cameras; trained with weight train.heading_weight, its angle
+    # error scored in validation (docs/metrics.md). The planner does not read it.
+    heading_head: bool = False
 
     def __post_init__(self):
         _positive(self, "bev_channels", "aspp_channels", "bev_down_sample", "bev_encoder_size",
@@ -316,6 +322,9 @@ class TrainConfig:
     # free cells are most of the map (80-85% of the default 20 m grid in the simulator's lots),
     # so unweighted the head learns "free" first and the rare classes slowly.
     bev_seg_class_weights: tuple[float, float, float] = (1.0, 2.0, 2.0)
+    # Weight of the heading loss (model.heading_head): the squared distance between the head's
+    # (cos, sin) and the parked heading's, summed over the two and averaged over the batch.
+    heading_weight: float = 0.0
     # Multi-process runs: the longest one process waits for the others, in seconds (to connect at
     # start-up, in a step's or validation's collectives, at a checkpoint's barriers, to save on
     # SIGTERM); past it the process exits with a line naming the checkpoint to resume from. Keep
@@ -335,7 +344,7 @@ class TrainConfig:
             _fail(self, "learning_rate", self.learning_rate, "a positive number")
         if self.weight_decay < 0 or self.grad_clip_norm < 0:
             _fail(self, "weight_decay", (self.weight_decay, self.grad_clip_norm), "non-negative numbers")
-        _nonnegative(self, "bev_seg_weight", "token_label_sigma", "token_input_noise")
+        _nonnegative(self, "bev_seg_weight", "heading_weight", "token_label_sigma", "token_input_noise")
         if not 0 < self.token_label_mix <= 1:
             _fail(self, "token_label_mix", self.token_label_mix, "a number in (0, 1]")
         if not all(w > 0 for w in self.bev_seg_class_weights):
@@ -582,6 +591,10 @@ class Config:
         if m.bev_seg_head != (self.train.bev_seg_weight > 0):
             raise ConfigError(f"model.bev_seg_head = {str(m.bev_seg_head).lower()} with train.bev_seg_weight = "
                               f"{self.train.bev_seg_weight}: expected both on (weight > 0) or both off "
+                              "(the head is trained by that loss alone)")
+        if m.heading_head != (self.train.heading_weight > 0):
+            raise ConfigError(f"model.heading_head = {str(m.heading_head).lower()} with train.heading_weight = "
+                              f"{self.train.heading_weight}: expected both on (weight > 0) or both off "
                               "(the head is trained by that loss alone)")
         if m.fusion_method == "query" and m.query_en_dim != m.fused_channels:
             raise ConfigError(f"model.query_en_dim = {m.query_en_dim}: expected the fused channels "

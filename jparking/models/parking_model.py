@@ -8,6 +8,7 @@ C channels, T tokens, P points (30), V vocabulary.
                                    fused (B, 16, 16, 256) ←── bev_query | plus | bev_concat ───┘
     fused ─→ memory ─→ trajectory_decoder (tokens) or the GRU baseline (points)
     camera BEV ─ bev_seg_head (model.bev_seg_head only) ─→ BEV logits (B, 200, 200, 3)
+    fused ─ heading_head (model.heading_head only) ─→ the parked heading's (cos, sin) (B, 2)
 
 Public API:
     model = ParkingModel(cfg)
@@ -22,11 +23,13 @@ extrinsics (B, N, 4, 4) veh2cam; target (B, 2) ego metres; tokens (B, seq_len) i
 (transformer decoder); points/num_points are not used by the network (the GRU loss uses them).
 Output: {'logits': (B, seq_len − 1, V)} for the transformer decoder (input tokens[:, :-1]), or
 {'points': (B, P, 2)} for the GRU decoder; with `model.bev_seg_head` also 'bev_logits'
-(B, X, Y, 3) float32, the per-cell scores of free, occupied, target slot (train and eval mode).
+(B, X, Y, 3) float32, the per-cell scores of free, occupied, target slot (train and eval mode);
+with `model.heading_head` 'heading' (B, 2) float32, the predicted (cos, sin) of the parked heading.
 
 Parameter tree: top-level names are the reference's (`lss_bev_model`, `image_res_encoder`,
 `target_res_encoder`, `bev_query`, `trajectory_decoder`; `bev_concat` for concat fusion;
-jparking's `bev_seg_head` only with `model.bev_seg_head`, which the reference has not). The
+jparking's `bev_seg_head` and `heading_head` only with `model.bev_seg_head` / `model.heading_head`,
+which the reference has not). The
 general rule from a reference state-dict key to a flax path: split at ".", append every numeric
 component to the preceding one with "_" (`_blocks.3` → `_blocks_3`, `layer1.0` → `layer1_0`,
 `feature_layer_1.0.convs.2.1` → `feature_layer_1_0/convs_2_1`), drop the `parking_model.`
@@ -84,6 +87,20 @@ class BevSegHead(nn.Module):
         return Conv2d(self.classes, 1, use_bias=True, dtype=dt, kernels=kn, name="conv2")(x).astype(jnp.float32)
 
 
+class HeadingHead(nn.Module):
+    """Fused BEV map (B, X', Y', C) → (B, 2) float32, the parked heading's (cos, sin) in the ego
+    frame: 1×1 conv to 8 channels, flatten, Dense 64, ReLU, Dense 2."""
+
+    dtype: Any = jnp.float32
+    kernels: str = "xla"  # jparking.kernels
+
+    @nn.compact
+    def __call__(self, fused_bxyc: jax.Array) -> jax.Array:
+        x = Conv2d(8, 1, use_bias=True, dtype=self.dtype, kernels=self.kernels, name="squeeze")(fused_bxyc)
+        x = nn.relu(nn.Dense(64, dtype=self.dtype, name="fc1")(x.reshape(x.shape[0], -1)))
+        return nn.Dense(2, dtype=self.dtype, name="fc2")(x).astype(jnp.float32)
+
+
 def normalise_images(images: jax.Array, data_cfg) -> jax.Array:
     """uint8 RGB images (resized, as the input pipeline sends them: 4x fewer bytes than float32)
     -> ImageNet-normalised float32, (v / 255 - mean) / std, on the device; float images are
@@ -120,6 +137,8 @@ class ParkingModel(nn.Module):
             self.trajectory_decoder = GRUDecoder(m.gru_mlp, m.gru_hidden, self.cfg.data.num_points, dt)
         if m.bev_seg_head:
             self.bev_seg_head = BevSegHead(m.bev_channels, NUM_CLASSES, dt, kn)
+        if m.heading_head:
+            self.heading_head = HeadingHead(dt, kn)
 
     def encode(self, images, intrinsics, extrinsics, target, train: bool = False) -> jax.Array:
         """Images (B, N, H, W, 3), K (B, N, 3, 3), veh2cam (B, N, 4, 4), target (B, 2) →
@@ -149,6 +168,8 @@ class ParkingModel(nn.Module):
         fused, bev = self.encode_with_bev(batch["images"], batch["intrinsics"], batch["extrinsics"],
                                           model_target(self.cfg, batch), train)
         extra = {"bev_logits": self.bev_seg_head(bev, train)} if self.cfg.model.bev_seg_head else {}
+        if self.cfg.model.heading_head:
+            extra["heading"] = self.heading_head(fused)
         if self.cfg.model.decoder_method == "gru":
             return {"points": self.trajectory_decoder(fused, train), **extra}
         logits, _ = self.trajectory_decoder(batch["tokens"][:, :-1], self.memory(fused), None, train)

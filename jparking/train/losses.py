@@ -14,6 +14,10 @@ BEV segmentation loss (`model.bev_seg_head`): cross-entropy of the head's per-ce
 the frame's bev_gt labels, a weighted mean over all cells of the batch with the weight
 `train.bev_seg_class_weights[label]` of each cell (PyTorch `CrossEntropyLoss(weight=...)`);
 the objective is token (or GRU) loss + `train.bev_seg_weight` × that.
+
+Heading loss (`model.heading_head`): ‖h − (cos ψ, sin ψ)‖² of the head's output h and the
+parked heading ψ in the ego frame (`target_yaw`), averaged over the batch; the objective adds
+`train.heading_weight` × that.
 """
 
 from __future__ import annotations
@@ -76,16 +80,29 @@ def bev_seg_per_sample(cfg: Config, out: dict, batch: dict) -> tuple[jax.Array, 
     return jnp.sum(ce * w, axis=(1, 2)), jnp.sum(w, axis=(1, 2))
 
 
+def heading_per_sample(out: dict, batch: dict) -> tuple[jax.Array, jax.Array]:
+    """(squared error (B,) of the heading head's (cos, sin) against the parked heading's, the
+    angle between the two (B,) in degrees)."""
+    yaw = batch["target_yaw"].astype(jnp.float32)
+    pred = out["heading"].astype(jnp.float32)
+    se = jnp.square(pred[:, 0] - jnp.cos(yaw)) + jnp.square(pred[:, 1] - jnp.sin(yaw))
+    diff = jnp.arctan2(pred[:, 1], pred[:, 0]) - yaw
+    return se, jnp.degrees(jnp.abs(jnp.arctan2(jnp.sin(diff), jnp.cos(diff))))
+
+
 def loss_terms(cfg: Config, out: dict, batch: dict) -> dict[str, jax.Array]:
     """{'loss': the training objective, and with the BEV head 'bev_seg_loss' (unweighted by
-    bev_seg_weight)}."""
+    bev_seg_weight), with the heading head 'heading_loss' (unweighted by heading_weight)}."""
     total, weight = per_sample_loss(cfg, out, batch, cfg.train.token_label_sigma, cfg.train.token_label_mix)
-    loss = jnp.sum(total) / jnp.maximum(jnp.sum(weight), 1.0)
-    if not cfg.model.bev_seg_head:
-        return {"loss": loss}
-    seg_total, seg_weight = bev_seg_per_sample(cfg, out, batch)
-    seg = jnp.sum(seg_total) / jnp.maximum(jnp.sum(seg_weight), 1e-9)
-    return {"loss": loss + cfg.train.bev_seg_weight * seg, "bev_seg_loss": seg}
+    terms = {"loss": jnp.sum(total) / jnp.maximum(jnp.sum(weight), 1.0)}
+    if cfg.model.bev_seg_head:
+        seg_total, seg_weight = bev_seg_per_sample(cfg, out, batch)
+        terms["bev_seg_loss"] = jnp.sum(seg_total) / jnp.maximum(jnp.sum(seg_weight), 1e-9)
+        terms["loss"] = terms["loss"] + cfg.train.bev_seg_weight * terms["bev_seg_loss"]
+    if cfg.model.heading_head:
+        terms["heading_loss"] = jnp.mean(heading_per_sample(out, batch)[0])
+        terms["loss"] = terms["loss"] + cfg.train.heading_weight * terms["heading_loss"]
+    return terms
 
 
 def loss_fn(cfg: Config, out: dict, batch: dict) -> jax.Array:

@@ -115,6 +115,8 @@ def make_eval_step(cfg: Config, model: ParkingModel):
         if cfg.model.bev_seg_head:
             res["bev_seg_sum"], res["bev_seg_weight"] = losses.bev_seg_per_sample(cfg, out, batch)
             res["bev_pred"] = jnp.argmax(out["bev_logits"], axis=-1).astype(jnp.int8)
+        if cfg.model.heading_head:
+            res["heading_se"], res["heading_err_deg"] = losses.heading_per_sample(out, batch)
         return res
 
     return eval_step
@@ -351,6 +353,7 @@ def train_and_evaluate(cfg: Config, workdir: str | Path, data_dir: str | None = 
             return {}
         test_delay()
         sum_keys = ("loss_sum", "weight") + (("bev_seg_sum", "bev_seg_weight") if cfg.model.bev_seg_head else ())
+        sum_keys += ("heading_se", "heading_err_deg") if cfg.model.heading_head else ()
         sums = dict.fromkeys(sum_keys, 0.0)
         per = {"l2": [], "hausdorff": [], "fourier": []}
         confusion = np.zeros((len(BEV_CLASSES),) * 2, np.int64)
@@ -370,6 +373,9 @@ def train_and_evaluate(cfg: Config, workdir: str | Path, data_dir: str | None = 
                           if start + r in pictured]
             watchdog.progress("a validation batch")
         out = {"loss": sums["loss_sum"] / max(sums["weight"], 1.0)}
+        if cfg.model.heading_head:
+            out["heading_loss"] = sums["heading_se"] / len(val_samples)
+            out["heading_error_deg"] = sums["heading_err_deg"] / len(val_samples)
         if cfg.model.bev_seg_head:
             out["bev_seg_loss"] = sums["bev_seg_sum"] / max(sums["bev_seg_weight"], 1e-9)
             out.update(bev_seg_metrics(confusion))
@@ -446,8 +452,9 @@ def train_and_evaluate(cfg: Config, workdir: str | Path, data_dir: str | None = 
                     t0, seen = now, 0
                     last = {"loss": loss, "grad_norm": gnorm, "samples_per_s": rate,
                             "epoch": step / spec.steps_per_epoch}
-                    if "bev_seg_loss" in metrics:
-                        last["bev_seg_loss"] = float(metrics["bev_seg_loss"])
+                    for k in ("bev_seg_loss", "heading_loss"):
+                        if k in metrics:
+                            last[k] = float(metrics[k])
                     writer.write(step, "train", last)
                     bar.set_postfix(epoch=f"{step / spec.steps_per_epoch:.2f}", loss=f"{loss:.4f}",
                                     sps=f"{rate:.1f}")

@@ -6,7 +6,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jparking.config import Config
-from jparking.train.losses import per_sample_loss, soft_token_targets
+from jparking.train.losses import heading_per_sample, per_sample_loss, soft_token_targets
 
 
 def test_soft_targets_are_a_gaussian_over_coordinate_bins():
@@ -60,3 +60,15 @@ def test_input_token_noise_moves_coordinates_only():
     assert moved.min() >= 0 and moved[~special].max() < cfg.data.token_nums  # clipped at bin 0
     shift = (moved - tokens)[:, 1:-2:2]  # the tokens at 600, far from either end
     assert np.all(shift == np.round(shift)) and abs(shift.mean()) < 0.1 and 2.9 < shift.std() < 3.1
+
+
+def test_heading_loss_and_angle_error_by_hand():
+    """The heading head's squared error and angle error against a hand computation: a prediction
+    of (0, 2) for a parked heading of 90° is 1 off in sin, at 0°; (1, 0) for −170° is 170° off,
+    squared error (1 − cos 170°)² + sin² 170°; (−1, −1e-6), at −180°, for 179° wraps to 1° off."""
+    yaw = np.radians([90.0, -170.0, 179.0]).astype(np.float32)
+    pred = np.array([[0.0, 2.0], [1.0, 0.0], [-1.0, -1e-6]], np.float32)
+    se, err = heading_per_sample({"heading": jnp.asarray(pred)}, {"target_yaw": jnp.asarray(yaw)})
+    c, s = math.cos(math.radians(-170.0)), math.sin(math.radians(-170.0))
+    np.testing.assert_allclose(np.asarray(se)[:2], [1.0, (1.0 - c) ** 2 + s ** 2], rtol=1e-5)
+    np.testing.assert_allclose(np.asarray(err), [0.0, 170.0, 1.0], atol=1e-3)

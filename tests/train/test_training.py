@@ -188,23 +188,30 @@ def test_bev_seg_head_trains_and_is_validated(tmp_path):
     """With the auxiliary head: a finite BEV loss in the train metrics, the head's parameters
     move off their initial values, and validation reports the BEV accuracy and IoUs and draws
     bev_seg.png. (Labels are random here: this checks the plumbing, not learning.) The token
-    loss's options (input noise, soft labels) are on too, so that this one compile covers them:
-    training reports their objective, validation the plain cross-entropy."""
+    loss's options (input noise, soft labels) and the heading head are on too, so that this one
+    compile covers them: training reports their objective, validation the plain cross-entropy
+    and the heading's angle error."""
     grid = ((-10.0, 10.0, 0.4), (-10.0, 10.0, 0.4))  # configs/tiny.yaml's
     data = write_small_dataset(tmp_path / "data", bev_bounds=grid)
     wd = tmp_path / "seg"
     _train(wd, data, "model.bev_seg_head=true", "train.bev_seg_weight=1.0", "train.epochs=1", "data.frame_step=3",
-           "train.token_input_noise=2", "train.token_label_sigma=3")
+           "train.token_input_noise=2", "train.token_label_sigma=3", "model.heading_head=true",
+           "train.heading_weight=0.5")
     train = _records(wd)
     assert len(train) == (7 + 5 + 4) // 4  # frames 0, 3, 6, ... of tasks of 20, 15, 12 frames
     assert all(np.isfinite(r["bev_seg_loss"]) and r["bev_seg_loss"] > 0 for r in train)
-    assert all(np.isfinite(r["loss"]) and r["loss"] > r["bev_seg_loss"] for r in train)
-    head = load_for_inference(wd, "latest")[1]["params"]["bev_seg_head"]
+    assert all(np.isfinite(r["heading_loss"]) and r["heading_loss"] > 0 for r in train)
+    assert all(np.isfinite(r["loss"]) and r["loss"] > r["bev_seg_loss"] + 0.5 * r["heading_loss"] for r in train)
+    params = load_for_inference(wd, "latest")[1]["params"]
+    assert np.all(np.asarray(params["heading_head"]["fc2"]["bias"]) != 0.0)  # starts at 0; the loss moved it
+    head = params["bev_seg_head"]
     # BatchNorm starts at scale 1, bias 0 and the last conv's bias at 0: the BEV loss moved them
     assert np.all(np.asarray(head["bn1"]["scale"]) != 1.0) and np.all(np.asarray(head["bn1"]["bias"]) != 0.0)
     assert np.all(np.asarray(head["conv2"]["bias"]) != 0.0)
     (val,) = _records(wd, "val")
-    assert {"loss", "bev_seg_loss", "bev_acc", "bev_iou_occupied", "bev_iou_target", "greedy_l2"} <= set(val)
+    assert {"loss", "bev_seg_loss", "bev_acc", "bev_iou_occupied", "bev_iou_target", "greedy_l2", "heading_loss",
+            "heading_error_deg"} <= set(val)
+    assert 0.0 <= val["heading_error_deg"] <= 180.0 and val["heading_loss"] > 0.0
     assert all(0.0 < val[k] < 1.0 for k in ("bev_acc", "bev_iou_occupied", "bev_iou_target"))
     picture = wd / "bev_seg.png"
     assert picture.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
