@@ -29,8 +29,8 @@ with `model.heading_head` 'heading' (B, 2) float32, the predicted (cos, sin) of 
 Parameter tree: top-level names are the reference's (`lss_bev_model`, `image_res_encoder`,
 `target_res_encoder`, `bev_query`, `trajectory_decoder`; `bev_concat` for concat fusion;
 jparking's `bev_seg_head` and `heading_head` only with `model.bev_seg_head` / `model.heading_head`,
-which the reference has not). The
-general rule from a reference state-dict key to a flax path: split at ".", append every numeric
+which the reference has not). The general rule from a reference state-dict key to a flax path:
+split at ".", append every numeric
 component to the preceding one with "_" (`_blocks.3` → `_blocks_3`, `layer1.0` → `layer1_0`,
 `feature_layer_1.0.convs.2.1` → `feature_layer_1_0/convs_2_1`), drop the `parking_model.`
 prefix; then the leaf: conv `weight` → `kernel` (O,I,kh,kw → kh,kw,I,O), linear `weight` →

@@ -358,11 +358,9 @@ def _plan(scene: Scene, start_xyyaw, sim_cfg: SimConfig, rng, margin: float, goa
                 return finish(man)
             best = next((i for i, m in enumerate(kept) if m is not None), len(kept))
             approach = man.poses(np.arange(0.0, man.length - man.straight, 0.05))
-            for i in range(min(best, len(levels))):
-                if not vehicle.collisions(scene, approach, sim_cfg, levels[i], rects).any():
-                    break
-            else:
-                i = len(levels)
+            # the largest level this approach keeps, of those above the best found so far
+            i = next((j for j in range(min(best, len(levels)))
+                      if not vehicle.collisions(scene, approach, sim_cfg, levels[j], rects).any()), len(levels))
             if i == 0:
                 return finish(man)
             if kept[i] is None:
