@@ -122,19 +122,56 @@ def _run_one(workdir, data, max_steps):
 
 # SGD, not Adam: Adam normalises near-zero gradients (e.g. of biases before a BatchNorm), so the
 # float rounding of a different reduction order becomes steps of the learning rate's size.
-# rtol 1e-4: with jax 0.12.1 a BatchNorm running variance of 8.16 came out 1.7e-5 apart (relative)
-# after five steps, rounding of the two-process reduction; per-process instead of global batch
-# statistics would be off by far more (the two halves of a batch have different moments).
-TOL = dict(atol=1e-5, rtol=1e-4)
+# Two processes reduce the batch in another order than one, and the training amplifies that
+# rounding: the losses agree to 1e-6 at every step, but the gradients' norms drift 2e-5 -> 3e-3
+# apart (relative) over steps 5 -> 8, and elementwise parameter tolerances passed on one CPU and
+# failed on another. So the comparison is against how far the compared steps moved the variables:
+# per collection, |two - one| <= REL * |one - start| (2-norms over the tree, `start` the variables
+# both runs began those steps from). Measured (2-core Xeon, AVX-512): params 1.4e-4 after steps
+# 1-5, 1.6e-2 after steps 6-8; batch statistics 4e-7 and 1.3e-4. A real fault - a gradient not
+# averaged, per-process batch statistics, another sample order - is of the order of the movement
+# itself (ratio ~1); the losses are compared as well.
+REL_EPOCH_1, REL_RESUMED = 1e-2, 1e-1
+LOSS_RTOL = 1e-5
 
 
-def _params(workdir, which="latest"):
-    return jax.tree.leaves(load_for_inference(workdir, which)[1])
+def _variables(workdir, which="latest"):
+    return load_for_inference(workdir, which)[1]
 
 
-def _assert_same(a_dir, b_dir, which="latest"):
-    for a, b in zip(_params(a_dir, which), _params(b_dir, which)):
-        np.testing.assert_allclose(np.asarray(a), np.asarray(b), **TOL)
+def _initial_variables():
+    from jparking.config import load_config
+    from jparking.models import init_variables
+    from jparking.train.state import seed_keys
+
+    cfg = load_config(REPO / "configs/tiny.yaml", SETS)
+    return jax.jit(lambda: init_variables(cfg, seed_keys(cfg)[0], batch_size=1))()
+
+
+def _norm(tree) -> float:
+    return float(np.sqrt(sum(np.sum(np.square(np.asarray(x, np.float64))) for x in jax.tree.leaves(tree))))
+
+
+def _minus(a, b):
+    return jax.tree.map(lambda x, y: np.asarray(x, np.float64) - np.asarray(y, np.float64), a, b)
+
+
+def _losses(workdir) -> dict[int, float]:
+    recs = [json.loads(line) for line in (workdir / "metrics.jsonl").read_text().splitlines() if line.strip()]
+    return {r["step"]: r["loss"] for r in recs if "grad_norm" in r}
+
+
+def _assert_same(two_dir, one_dir, start, rel, which="latest"):
+    """Two processes trained like one: the same loss at every step both logged, and variables
+    within `rel` of the movement from `start` (see REL_EPOCH_1)."""
+    two, one = _variables(two_dir, which), _variables(one_dir, which)
+    for col in ("params", "batch_stats"):
+        moved, apart = _norm(_minus(one[col], start[col])), _norm(_minus(two[col], one[col]))
+        assert moved > 0 and apart <= rel * moved, f"{col}: {apart:.3g} apart after moving {moved:.3g}"
+    l2, l1 = _losses(two_dir), _losses(one_dir)
+    steps = sorted(set(l2) & set(l1))
+    assert steps, (l2, l1)
+    np.testing.assert_allclose([l2[s] for s in steps], [l1[s] for s in steps], rtol=LOSS_RTOL)
 
 
 @pytest.mark.slow
@@ -152,8 +189,9 @@ def test_two_processes_match_one(tmp_path, small_dataset):
     assert t < 60, t
     assert sorted(p.name for p in latest.iterdir()) == [str(EPOCH)]  # complete; nothing half-written
     _run_one(one, small_dataset, EPOCH)
-    _assert_same(two, one)
-    _assert_same(two, one, "best")
+    initial = _initial_variables()
+    _assert_same(two, one, initial, REL_EPOCH_1)
+    _assert_same(two, one, initial, REL_EPOCH_1, "best")
 
     # 2. All restarted, process 1 lagging again: they resume from that checkpoint; SIGTERM to
     # process 1 alone stops both at one step, saved; both exit 0, equal to one process.
@@ -168,7 +206,7 @@ def test_two_processes_match_one(tmp_path, small_dataset):
     assert f"SIGTERM: saved step {stop} " in outs[1], outs[1][-3000:]
     assert EPOCH + 2 <= stop < 2 * EPOCH and sorted(p.name for p in latest.iterdir()) == [str(stop)]
     _run_one(one, small_dataset, stop)
-    _assert_same(two, one)
+    _assert_same(two, one, _variables(one, "best"), REL_RESUMED)  # best: still step EPOCH's
 
 
 # The plain synthetic-data path: no --data, the tiny config's own generator settings (smaller
