@@ -21,6 +21,13 @@ keep_freed_memory()  # as the entry points do: jitted steps reuse their buffers
 from tests._datasets import write_small_dataset  # noqa: E402
 
 
+def pytest_collection_modifyitems(config, items):
+    """The `slow` tests first, each file's order kept: under `-n 2 --dist worksteal` (the
+    README's test command) the other worker takes the short tests meanwhile, and no test of
+    several minutes starts last, with one worker idle beside it."""
+    items.sort(key=lambda item: item.get_closest_marker("slow") is None)
+
+
 @pytest.fixture
 def small_dataset(tmp_path) -> Path:
     return write_small_dataset(tmp_path)
