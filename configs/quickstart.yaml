@@ -43,7 +43,8 @@ model:
   # The auxiliary BEV segmentation head on the simulator's bev_gt maps (README); off here. Measured
   # (docs/dagger.md, 150 held-out episodes): with the oriented target it changes nothing (74.0%
   # sighted, 76.0% blind); with this square target the policy leans on its cameras harder (50.0%
-  # sighted, 34.0% blind; 47.3 / 34.7 with three times the lots) but parked no better. To try it:
+  # sighted, 34.0% blind; 47.3 / 34.7 with three times the lots) but parked no better; with this
+  # file's 2-Hz recipe 61.3% on the validation split against 79.3% without it. To try it:
   # bev_seg_head: true           (and train.bev_seg_weight below)
 train:
   epochs: 6
