@@ -22,9 +22,9 @@ from tests._datasets import write_small_dataset  # noqa: E402
 
 
 def pytest_collection_modifyitems(config, items):
-    """The `slow` tests first, each file's order kept: under `-n 2 --dist worksteal` (the
-    README's test command) the other worker takes the short tests meanwhile, and no test of
-    several minutes starts last, with one worker idle beside it."""
+    """The `slow` tests first, each file's order kept: under `-n 2 --maxschedchunk 1` (the
+    README's test command) each worker takes the next test when it is free, so the two share
+    the tests of minutes and no such test starts last, with the other worker idle beside it."""
     items.sort(key=lambda item: item.get_closest_marker("slow") is None)
 
 
