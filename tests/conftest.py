@@ -22,9 +22,12 @@ from tests._datasets import write_small_dataset  # noqa: E402
 
 
 def pytest_collection_modifyitems(config, items):
-    """The `slow` tests first, each file's order kept: under `-n 2 --maxschedchunk 1` (the
-    README's test command) each worker takes the next test when it is free, so the two share
-    the tests of minutes and no such test starts last, with the other worker idle beside it."""
+    """The `slow` tests first, each file's order kept. Under `-n 2 --dist worksteal` (the
+    README's test command) the first worker's half of the collection starts with them while the
+    second runs the short tests of its half and then takes tests from the end of the first's
+    queue, each a file's consecutive tests (the functions a file compiles are compiled once per
+    worker). Handing out one test at a time instead (`--maxschedchunk 1`) spread the files over
+    both workers: 22.7 minutes from a clean clone against 19.4 (2-core Xeon)."""
     items.sort(key=lambda item: item.get_closest_marker("slow") is None)
 
 
