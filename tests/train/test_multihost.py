@@ -61,13 +61,17 @@ def _env(**extra):
     return env
 
 
-def _steps_logged(workdir, since: float = 0.0) -> int:
-    """The last step process 0 has logged at or after time `since`."""
+def _records(workdir) -> list[dict]:
+    """The records process 0 has written to metrics.jsonl so far (none before the file exists)."""
     path = workdir / "metrics.jsonl"
     if not path.is_file():
-        return 0
-    recs = [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
-    return max((r["step"] for r in recs if r["time"] >= since), default=0)
+        return []
+    return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+
+
+def _steps_logged(workdir, since: float = 0.0) -> int:
+    """The last step process 0 has logged at or after time `since`."""
+    return max((r["step"] for r in _records(workdir) if r["time"] >= since), default=0)
 
 
 def _run_two(workdir, data, max_steps, *, delay_s=0, signal_at=None, env=None, env0=None, sets=SETS):
@@ -148,17 +152,14 @@ def _initial_variables():
     return jax.jit(lambda: init_variables(cfg, seed_keys(cfg)[0], batch_size=1))()
 
 
-def _norm(tree) -> float:
-    return float(np.sqrt(sum(np.sum(np.square(np.asarray(x, np.float64))) for x in jax.tree.leaves(tree))))
-
-
-def _minus(a, b):
-    return jax.tree.map(lambda x, y: np.asarray(x, np.float64) - np.asarray(y, np.float64), a, b)
+def _distance(a, b) -> float:
+    """The 2-norm of a − b over all leaves of two trees of one structure, in float64."""
+    return float(np.sqrt(sum(np.sum(np.square(np.asarray(x, np.float64) - np.asarray(y, np.float64)))
+                             for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b), strict=True))))
 
 
 def _losses(workdir) -> dict[int, float]:
-    recs = [json.loads(line) for line in (workdir / "metrics.jsonl").read_text().splitlines() if line.strip()]
-    return {r["step"]: r["loss"] for r in recs if "grad_norm" in r}
+    return {r["step"]: r["loss"] for r in _records(workdir) if "grad_norm" in r}
 
 
 def _assert_same(two_dir, one_dir, start, rel, which="latest"):
@@ -166,7 +167,7 @@ def _assert_same(two_dir, one_dir, start, rel, which="latest"):
     within `rel` of the movement from `start` (see REL_EPOCH_1)."""
     two, one = _variables(two_dir, which), _variables(one_dir, which)
     for col in ("params", "batch_stats"):
-        moved, apart = _norm(_minus(one[col], start[col])), _norm(_minus(two[col], one[col]))
+        moved, apart = _distance(one[col], start[col]), _distance(two[col], one[col])
         assert moved > 0 and apart <= rel * moved, f"{col}: {apart:.3g} apart after moving {moved:.3g}"
     l2, l1 = _losses(two_dir), _losses(one_dir)
     steps = sorted(set(l2) & set(l1))
