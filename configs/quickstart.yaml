@@ -54,6 +54,10 @@ train:
   log_every_steps: 10
   val_greedy_samples: 64
   # bev_seg_weight: 1.0          (with model.bev_seg_head: true)
+  # A moving average of the parameters (docs/design.md §5): off here. Measured (docs/dagger.md),
+  # on this file's behaviour cloning with the same raw parameters: 56.7% of 150 validation-split
+  # episodes against the last parameters' 62.0%. To try it:
+  # ema_decay: 0.995
   # Input-token noise (docs/design.md §4.7): off here. Measured (docs/dagger.md, two training
   # seeds): σ = 3 bins cuts the greedy plans' open-loop errors by a third to a half, but on 150
   # validation-split episodes it parked 51.7% after the DAgger round (mean of the two) against

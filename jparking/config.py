@@ -315,6 +315,12 @@ class TrainConfig:
     # token moved by round(σ·N(0, 1)) bins, σ = this, and is scored against the exact targets
     # (0: off, the reference's teacher forcing).
     token_input_noise: float = 0.0
+    # Exponential moving average of the parameters (docs/design.md §5): after each step
+    # ema <- d·ema + (1 − d)·params with d = min(ema_decay, (1 + step) / (10 + step)), and the
+    # average is what the run validates, picks its best checkpoint by and saves as its
+    # variables (evaluation, export and fine-tuning read it); the raw parameters travel in the
+    # checkpoint's train part. 0: off (the reference's recipe: the last parameters).
+    ema_decay: float = 0.0
     # Weight of the BEV segmentation loss added to the token loss (model.bev_seg_head; 0 for
     # the reference's recipe, which has no such head).
     bev_seg_weight: float = 0.0
@@ -345,6 +351,8 @@ class TrainConfig:
         if self.weight_decay < 0 or self.grad_clip_norm < 0:
             _fail(self, "weight_decay", (self.weight_decay, self.grad_clip_norm), "non-negative numbers")
         _nonnegative(self, "bev_seg_weight", "heading_weight", "token_label_sigma", "token_input_noise")
+        if not 0 <= self.ema_decay < 1:
+            _fail(self, "ema_decay", self.ema_decay, "a number in [0, 1) (0: off)")
         if not 0 < self.token_label_mix <= 1:
             _fail(self, "token_label_mix", self.token_label_mix, "a number in (0, 1]")
         if not all(w > 0 for w in self.bev_seg_class_weights):

@@ -5,8 +5,10 @@
 <workdir>/checkpoints/latest/<step>/       the latest state (kept: 1), saved at every epoch end,
                                            every `save_every_steps` and on SIGTERM/SIGINT
 <workdir>/checkpoints/best/<step>/         the `keep_best` best by validation loss
-    variables/   params + batch_stats      (all a planner needs)
-    train/       opt_state, step, rng      (what resuming needs besides)
+    variables/   params + batch_stats      (all a planner needs; with train.ema_decay the
+                                           parameters' moving average)
+    train/       opt_state, step, rng      (what resuming needs besides; with train.ema_decay
+                                           also the raw params the optimiser steps)
     meta/        JSON: epoch, step, the grain iterator state, validation loss
 ```
 """
@@ -66,9 +68,15 @@ class RunCheckpoints:
         step = self.latest.latest_step()
         if step is None:
             return None
-        got = self.latest.restore(step, args=ocp.args.Composite(
-            variables=ocp.args.StandardRestore(abstract_variables),
-            train=ocp.args.StandardRestore(abstract_train), meta=ocp.args.JsonRestore()))
+        try:
+            got = self.latest.restore(step, args=ocp.args.Composite(
+                variables=ocp.args.StandardRestore(abstract_variables),
+                train=ocp.args.StandardRestore(abstract_train), meta=ocp.args.JsonRestore()))
+        except (ValueError, KeyError, TypeError) as e:
+            where = Path(self.latest.directory) / str(step)
+            raise UserError(f"checkpoint {where} does not match this run's train state (the network, "
+                            "the optimiser or train.ema_decay changed since it was saved?): "
+                            f"{str(e).splitlines()[0][:400]}") from None
         return got["variables"], got["train"], got["meta"]
 
     def wait(self) -> None:

@@ -39,7 +39,7 @@ from jparking.train import losses
 from jparking.train.checkpoint import RunCheckpoints
 from jparking.train.distributed import PeerLost, Watchdog, barrier, is_peer_error, test_delay
 from jparking.train.optim import make_optimizer
-from jparking.train.state import TrainState, initial_state
+from jparking.train.state import TrainState, initial_state, update_ema
 
 log = logging.getLogger("jparking.train")
 
@@ -101,7 +101,7 @@ def make_train_step(cfg: Config, model: ParkingModel, tx: optax.GradientTransfor
         # the updated parameters' norm: finite exactly when they all are (checked before a save)
         metrics = {**terms, "grad_norm": optax.global_norm(grads), "param_norm": optax.global_norm(params)}
         return state.replace(step=state.step + 1, params=params, batch_stats=batch_stats,
-                             opt_state=opt_state), metrics
+                             opt_state=opt_state, ema=update_ema(cfg, state, params)), metrics
 
     return train_step
 

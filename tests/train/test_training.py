@@ -1,4 +1,5 @@
-"""Training: loss falls, exact resume after SIGKILL, 1 vs 4 devices, clear errors.
+"""Training: loss falls, exact resume after SIGKILL, 1 vs 4 devices, clear errors, the
+parameters' moving average.
 
 Real orbax files, real grain iterators, real subprocesses.
 """
@@ -13,12 +14,15 @@ from pathlib import Path
 
 import cv2
 import jax
+import jax.numpy as jnp
 import numpy as np
+import orbax.checkpoint as ocp
 import pytest
 
 from jparking.config import load_config
-from jparking.train.checkpoint import load_for_inference
+from jparking.train.checkpoint import load_for_inference, resolve_checkpoint
 from jparking.train.optim import make_schedule
+from jparking.train.state import TrainState, update_ema
 
 from tests._datasets import write_small_dataset
 from tests._xla import flags_with_devices
@@ -75,6 +79,63 @@ def test_loss_falls_and_checkpoints(tmp_path, small_dataset):
     # a second start resumes at the end: nothing more to do
     r = _train(wd, small_dataset, "train.epochs=4", "train.val_every_epochs=2")
     assert "resumed from" in r.stderr
+
+
+def test_moving_average_by_hand():
+    cfg = load_config(TINY, ["train.ema_decay=0.5"])
+    p0, p1, p2 = ({"w": jnp.array(v)} for v in ([1.0, 2.0], [3.0, 0.0], [5.0, 1.0]))
+    state = TrainState(step=jnp.zeros((), jnp.int32), params=p0, batch_stats={}, opt_state=(),
+                       rng=jax.random.PRNGKey(0), ema=p0)
+    e1 = update_ema(cfg, state, p1)  # step 0: d = min(0.5, 1/10) = 0.1
+    np.testing.assert_allclose(e1["w"], [0.1 * 1 + 0.9 * 3, 0.1 * 2 + 0.9 * 0], rtol=1e-6)
+    state = state.replace(step=jnp.ones((), jnp.int32), params=p1, ema=e1)
+    e2 = update_ema(cfg, state, p2)  # step 1: d = min(0.5, 2/11)
+    d = 2 / 11
+    np.testing.assert_allclose(e2["w"], [d * 2.8 + (1 - d) * 5, d * 0.2 + (1 - d) * 1], rtol=1e-6)
+    late = update_ema(cfg, state.replace(step=jnp.array(20, jnp.int32)), p2)  # (21/30) > 0.5: d = 0.5
+    np.testing.assert_allclose(late["w"], [0.5 * 2.8 + 0.5 * 5, 0.5 * 0.2 + 0.5 * 1], rtol=1e-6)
+    # what a checkpoint holds: the average as the variables, the raw parameters in the train part
+    back = TrainState.from_parts(state.variables, state.train_part())
+    assert back.variables["params"] is e1 and back.params is p1 and back.ema is e1
+    plain = state.replace(ema=None)
+    assert plain.variables["params"] is p1 and "params" not in plain.train_part()
+    assert update_ema(cfg, plain, p2) is None and TrainState.from_parts(plain.variables, plain.train_part()).ema is None
+
+
+def _average_and_raw(workdir):
+    """(the saved variables' params, the train part's raw params) of the latest checkpoint."""
+    step_dir = resolve_checkpoint(workdir, "latest")
+    ckptr = ocp.StandardCheckpointer()
+    try:
+        raw = ckptr.restore(step_dir / "train")["params"]
+    finally:
+        ckptr.close()
+    return load_for_inference(workdir, "latest")[1]["params"], raw
+
+
+def test_moving_average_run_saves_the_average_and_resumes(tmp_path, small_dataset):
+    from jparking.models import init_variables
+    from jparking.train.state import seed_keys
+
+    wd = tmp_path / "ema"
+    sets = ("train.epochs=1", "train.ema_decay=0.5")
+    _train(wd, small_dataset, *sets, max_steps=1)
+    e1, raw1 = _average_and_raw(wd)
+    cfg = load_config(TINY, [*FAST, *sets])
+    p0 = jax.jit(lambda: init_variables(cfg, seed_keys(cfg)[0], batch_size=1))()["params"]
+    moved = [float(np.abs(np.asarray(a) - np.asarray(b)).max()) for a, b in zip(jax.tree.leaves(raw1), jax.tree.leaves(p0))]
+    assert max(moved) > 1e-3  # the step moved the raw parameters, so the check below can tell
+    for e, r, p in zip(*(jax.tree.leaves(t) for t in (e1, raw1, p0))):  # step 0: d = 0.1
+        np.testing.assert_allclose(np.asarray(e), 0.1 * np.asarray(p) + 0.9 * np.asarray(r), rtol=1e-5, atol=1e-6)
+    r = _train(wd, small_dataset, *sets, max_steps=2)
+    assert "resumed from" in r.stderr
+    e2, raw2 = _average_and_raw(wd)
+    d = 2 / 11  # step 1
+    for a, b, c in zip(*(jax.tree.leaves(t) for t in (e2, e1, raw2))):
+        np.testing.assert_allclose(np.asarray(a), d * np.asarray(b) + (1 - d) * np.asarray(c), rtol=1e-5, atol=1e-6)
+    # the same workdir with the average turned off no longer matches its checkpoint: a clear error
+    r = _train(wd, small_dataset, "train.epochs=1", max_steps=3, check=False)
+    assert r.returncode != 0 and "train.ema_decay" in r.stderr and "checkpoints/latest" in r.stderr, r.stderr[-2000:]
 
 
 def _final_params(workdir):
