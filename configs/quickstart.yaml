@@ -88,3 +88,9 @@ dagger:
   # 60.7% -> 55.3%). The quickstart evaluates the round with the best PSR on the validation
   # worlds (dagger.eval_episodes). rounds: 0 is the plain run.
   rounds: 1
+  # The round stands as the average of its fine-tuned weights and its start's (docs/dagger.md,
+  # "Interpolating a round with its start"): one round moved a policy by -19 to +31 points on
+  # the validation split across runs, and 30 validation worlds chose the worse checkpoint in two
+  # of the last two runs; the interpolation parked within 3 points of the better end in both,
+  # 9-13 points above what the choice had evaluated.
+  interpolate: 0.5

@@ -562,6 +562,11 @@ class DaggerConfig:
     # train.learning_rate.
     epochs_per_round: int = 2
     lr_scale: float = 0.5
+    # What stands for round k >= 1 (its roll-outs' policy in round k+1, the next round's start,
+    # its evaluation): its fine-tuned variables θ_k interpolated with its start's θ_{k-1},
+    # (1 − a)·θ_{k-1} + a·θ_k with a = this, written to round_<k>/interpolated_<a>/
+    # (docs/dagger.md "Interpolating a round with its start"). 1: the fine-tuned variables.
+    interpolate: float = 1.0
     # Closed-loop episodes evaluated after each round, on validation-split worlds (never the
     # evaluation seeds of `evaluate.py`), and their seed.
     eval_episodes: int = 30
@@ -572,6 +577,8 @@ class DaggerConfig:
                   "eval_episodes")
         _nonnegative(self, "rounds", "states_per_failed_episode", "min_maneuver_m", "oracle_lateral_m",
                      "oracle_yaw_deg", "oracle_pullout_m")
+        if not 0.0 < self.interpolate <= 1.0:
+            _fail(self, "interpolate", self.interpolate, "a fraction in (0, 1] (1: the fine-tuned variables)")
         for name in ("beta", "beta_decay"):
             if not 0.0 <= getattr(self, name) <= 1.0:
                 _fail(self, name, getattr(self, name), "a fraction in [0, 1]")

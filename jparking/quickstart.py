@@ -9,7 +9,9 @@ Training is `jparking.train.dagger`: round 0 trains the config on the generated 
 (<workdir>/round_00), and each of the config's `dagger.rounds` rounds drives the policy on
 training-split worlds, has the simulator's expert label the states it visited, and fine-tunes on
 the aggregate (docs/dagger.md). The round evaluated is the one that parked most often on the
-validation-split worlds of the per-round evaluation (a tie: the later one). Every stage resumes:
+validation-split worlds of the per-round evaluation (a tie: the later one); with
+`dagger.interpolate` (the quickstart's 0.5) a round k >= 1 is its fine-tuned weights averaged
+with its start's (round_<k>/interpolated_<a>/). Every stage resumes:
 the dataset is generated once (a task at a time, so an interrupted generation continues),
 training continues from its latest checkpoint, and the evaluation is redone only when the
 checkpoint or a closed-loop setting (eval.*, --episodes, --blind-check) changed.
@@ -52,8 +54,8 @@ def main(argv=None) -> int:
         ap.error(f"--episodes {args.episodes}: expected a positive number")
 
     from jparking.eval import run_evaluation
-    from jparking.train.checkpoint import load_for_inference, resolve_checkpoint
-    from jparking.train.dagger import Interrupted, best_round, eval_stamp, round_dir, run_dagger
+    from jparking.train.checkpoint import load_for_inference
+    from jparking.train.dagger import Interrupted, best_round, eval_stamp, round_checkpoint, round_dir, run_dagger
     from jparking.train.trainer import NonFiniteLoss
 
     workdir = Path(args.workdir)
@@ -74,7 +76,7 @@ def main(argv=None) -> int:
     best = best_round(records)
     run = round_dir(workdir, best)
     out = workdir / "eval"
-    step_dir = resolve_checkpoint(run, "best")
+    step_dir = round_checkpoint(cfg, workdir, best)  # its best checkpoint, or its interpolation
     val_psr = ", ".join(f"round {r['round']} {r['psr']:.1f}%" for r in records)
     print(f"[3/3 evaluate] round {best}: the best on {records[0]['episodes']} validation-world episodes "
           f"(PSR {val_psr})", flush=True)
@@ -88,7 +90,7 @@ def main(argv=None) -> int:
     else:
         print(f"[3/3 evaluate] closed loop on held-out worlds, checkpoint {run.name}/{step_dir.name}", flush=True)
         # the round's network, this command's closed-loop settings
-        saved, variables = load_for_inference(run, "best")
+        saved, variables = load_for_inference(run, str(step_dir))
         run_evaluation(saved.replace(eval=cfg.eval), "model", variables, out, episodes=args.episodes,
                        data_dir=str(workdir / "data"), open_loop=True, checkpoint=str(step_dir),
                        meta={"quickstart": stamp}, blind_check=blind_check)

@@ -174,6 +174,8 @@ def test_parkinge2e_process_dim_is_width_height(tmp_path):
     ("eval: {plan_directions: forward}", r"eval.plan_directions = 'forward': expected one of \['reverse', 'path'\]"),
     ("dagger: {oracle_pullout_m: -1}", r"dagger.oracle_pullout_m = -1.0: expected a non-negative"),
     ("dagger: {states_per_failed_episode: -2}", r"dagger.states_per_failed_episode = -2: expected a non-negative"),
+    ("dagger: {interpolate: 0}", r"dagger.interpolate = 0.0: expected a fraction in \(0, 1\]"),
+    ("train: {ema_decay: 1}", r"train.ema_decay = 1.0: expected a number in \[0, 1\)"),
     ("dagger: {oracle_pullout_m: 2}",
      r"dagger.oracle_pullout_m = 2.0 with eval.plan_directions = 'reverse': expected eval.plan_directions = 'path'"),
 ])

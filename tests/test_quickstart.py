@@ -1,13 +1,17 @@
 """The main job end to end in a real subprocess, on the tiny config: synthetic data -> train ->
 one closed-loop learning round -> closed-loop evaluation, the report and pictures written; a
 second run continues (nothing is regenerated, rolled out, relabelled, retrained or re-evaluated);
-a third with other closed-loop settings evaluates again with them, and trains nothing."""
+a third with other closed-loop settings evaluates again with them, and trains nothing; a fourth
+with dagger.interpolate stands the round's interpolation with its start in for the round."""
 
 import json
 import subprocess
 import sys
 from pathlib import Path
 
+import jax
+import numpy as np
+import orbax.checkpoint as ocp
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
@@ -74,3 +78,33 @@ def test_quickstart_runs_end_to_end_and_resumes(tmp_path):
         assert meta["eval"]["trajectory_pub_frequency"] == 2 and meta["seed"] != 2000000
     assert (wd / "round_01" / "rollouts.json").stat().st_mtime_ns == stamps[1]
     assert trained_steps() == steps
+
+    # the round interpolated with its start: written once, evaluated in the round's place, and
+    # the held-out evaluation of the chosen round's checkpoint; nothing trained or rolled out again
+    out4 = _quickstart(wd, "eval.seed=2000000", "eval.trajectory_pub_frequency=2", "dagger.interpolate=0.25")
+    mixed_dir = wd / "round_01" / "interpolated_0.25"
+    ckptr = ocp.StandardCheckpointer()
+    start = ckptr.restore(_best(wd / "round_00") / "variables")
+    tuned = ckptr.restore(_best(wd / "round_01") / "variables")
+    mixed = ckptr.restore(mixed_dir / "variables")
+    ckptr.close()
+    moved = 0.0
+    for a, b, m in zip(*(jax.tree.leaves(t) for t in (start, tuned, mixed)), strict=True):
+        a, b, m = (np.asarray(x, np.float64) for x in (a, b, m))
+        np.testing.assert_allclose(m, 0.75 * a + 0.25 * b, rtol=1e-6, atol=1e-7)
+        moved = max(moved, float(np.abs(b - a).max()))
+    assert moved > 1e-4  # the round changed its start, so the check above can tell
+    meta = json.loads((wd / "round_01" / "eval" / "report.json").read_text())["meta"]
+    assert meta["checkpoint"] == str(mixed_dir)
+    rounds = [json.loads(line) for line in (wd / "metrics.jsonl").read_text().splitlines()]
+    best = max(rounds, key=lambda r: (r["psr"], r["round"]))["round"]
+    held_out = json.loads((wd / "eval" / "report.json").read_text())["meta"]["checkpoint"]
+    assert held_out == (str(mixed_dir) if best == 1 else str(_best(wd / "round_00"))), out4[-2000:]
+    assert (wd / "round_01" / "rollouts.json").stat().st_mtime_ns == stamps[1]
+    assert trained_steps() == steps
+
+
+def _best(run):
+    from jparking.train.checkpoint import resolve_checkpoint
+
+    return resolve_checkpoint(run, "best")

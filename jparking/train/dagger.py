@@ -9,7 +9,7 @@ AISTATS 2011) closes that gap: each round drives the current policy in closed lo
 oracle what it should have done from every state it visited, adds those answers to the data and
 trains again. Here one round k >= 1 is
 
-    roll out    the best checkpoint of round k-1 on `dagger.rollout_episodes` training-split
+    roll out    the checkpoint of round k-1 (its best, or its interpolation below) on `dagger.rollout_episodes` training-split
                 worlds (seed dagger.seed + k; lots of the "train" seed space, which no
                 validation or evaluation lot can have), with beta-mixing (`dagger.beta`): a
                 re-plan is the oracle's with probability beta·beta_decay^(k-1)
@@ -24,9 +24,11 @@ trains again. Here one round k >= 1 is
                 like every generated task (first frame: the visited pose; last: the parked pose),
                 so the reader, the inspector and the reference's loader read it unchanged
     fine-tune   `dagger.epochs_per_round` epochs over the whole aggregate (the base data and
-                every round's tasks) in <workdir>/round_<k>/, warm-started from round k-1's best
+                every round's tasks) in <workdir>/round_<k>/, warm-started from round k-1's
                 checkpoint with a fresh optimiser at dagger.lr_scale × train.learning_rate
-    evaluate    the new best checkpoint in closed loop on `dagger.eval_episodes`
+    interpolate with dagger.interpolate = a < 1: (1 - a)·start + a·the new best checkpoint,
+                written to <workdir>/round_<k>/interpolated_<a>/, then stands for round k
+    evaluate    the round's checkpoint in closed loop on `dagger.eval_episodes`
                 validation-split worlds (seed dagger.eval_seed; never the seeds of evaluate.py)
 
 Round 0 is the plain training run of the config (<workdir>/round_00/) on the generated base
@@ -69,6 +71,54 @@ class Interrupted(RuntimeError):
 
 def round_dir(workdir: Path, k: int) -> Path:
     return Path(workdir) / f"round_{k:02d}"
+
+
+def round_checkpoint(cfg: Config, workdir: Path, k: int) -> Path:
+    """The checkpoint step directory that stands for round k: its best checkpoint, or for k >= 1
+    with dagger.interpolate < 1 its interpolation with its start (`interpolate_round`)."""
+    from jparking.train.checkpoint import resolve_checkpoint
+
+    if k >= 1 and cfg.dagger.interpolate < 1.0:
+        # named by a, so that a report or evaluation stamped with the path is of one a only
+        return (round_dir(workdir, k) / f"interpolated_{cfg.dagger.interpolate:g}").absolute()
+    return resolve_checkpoint(round_dir(workdir, k), "best")
+
+
+def interpolate_round(cfg: Config, workdir: Path, k: int) -> Path:
+    """Write round k's interpolation (1 − a)·start + a·fine-tuned (a = dagger.interpolate, every
+    array of params and batch_stats; start: round k−1's checkpoint) to round_<k>/interpolated_<a>/
+    unless it is there from the same a and checkpoints; returns that step directory. Written
+    beside and renamed into place, so a kill leaves the old one or none."""
+    import shutil
+
+    import jax
+    import orbax.checkpoint as ocp
+
+    from jparking.train.checkpoint import resolve_checkpoint
+
+    a = cfg.dagger.interpolate
+    start, tuned = round_checkpoint(cfg, workdir, k - 1), resolve_checkpoint(round_dir(workdir, k), "best")
+    out = round_checkpoint(cfg, workdir, k)
+    stamp = {"interpolate": a, "start": str(start), "fine_tuned": str(tuned)}
+    done = out / "INTERPOLATED.json"
+    if done.is_file() and json.loads(done.read_text()) == stamp:
+        return out
+    ckptr = ocp.StandardCheckpointer()
+    try:
+        v0, v1 = (ckptr.restore(Path(d) / "variables") for d in (start, tuned))
+        mixed = jax.tree.map(lambda x, y: ((1.0 - a) * np.asarray(x, np.float64) + a * np.asarray(y, np.float64))
+                             .astype(np.asarray(y).dtype), v0, v1)
+        tmp = out.with_name(out.name + ".tmp")
+        shutil.rmtree(tmp, ignore_errors=True)
+        tmp.mkdir(parents=True)
+        ckptr.save(tmp / "variables", mixed)
+        ckptr.wait_until_finished()
+    finally:
+        ckptr.close()
+    _write_json(tmp / "INTERPOLATED.json", stamp)
+    shutil.rmtree(out, ignore_errors=True)
+    tmp.rename(out)
+    return out
 
 
 def round_config(cfg: Config, k: int, data_dir: Path) -> Config:
@@ -336,12 +386,13 @@ def eval_stamp(cfg: Config, episodes: str = "dagger") -> dict:
     return json.loads(json.dumps(stamp))
 
 
-def evaluate_round(cfg: Config, variables, out_dir: Path, progress: bool = True) -> dict:
-    """Closed-loop report of `variables` on the validation-split worlds of `dagger.eval_seed`."""
+def evaluate_round(cfg: Config, variables, out_dir: Path, progress: bool = True, checkpoint: str | None = None) -> dict:
+    """Closed-loop report of `variables` (of step directory `checkpoint`) on the
+    validation-split worlds of `dagger.eval_seed`."""
     from jparking.eval import run_evaluation
 
     return run_evaluation(cfg, "model", variables, out_dir, episodes=cfg.dagger.eval_episodes,
-                          seed=cfg.dagger.eval_seed, split="val", workers=1, gif_episodes=0,
+                          seed=cfg.dagger.eval_seed, split="val", workers=1, gif_episodes=0, checkpoint=checkpoint,
                           progress=progress, meta={"split": "val", "eval": eval_stamp(cfg)})
 
 
@@ -421,7 +472,7 @@ def run_dagger(cfg: Config, workdir: str | Path, rounds: int | None = None, prog
     `workdir`; returns the per-round records of metrics.jsonl."""
     from jparking.data.reader import scan_split
     from jparking.kernels import resolve_config
-    from jparking.train.checkpoint import load_for_inference, resolve_checkpoint
+    from jparking.train.checkpoint import load_for_inference
     from jparking.train.trainer import ensure_dataset, train_and_evaluate
 
     workdir = Path(workdir)
@@ -438,11 +489,11 @@ def run_dagger(cfg: Config, workdir: str | Path, rounds: int | None = None, prog
         rcfg = round_config(cfg, k, data_dir)
         labels = None
         if k >= 1:
-            prev_best = resolve_checkpoint(round_dir(workdir, k - 1), "best")
+            prev_best = round_checkpoint(cfg, workdir, k - 1)
             roll_file, label_file = run / "rollouts.json", run / "labels.json"
             if not label_file.is_file():
                 if not roll_file.is_file():
-                    _, variables = load_for_inference(round_dir(workdir, k - 1), "best")
+                    _, variables = load_for_inference(round_dir(workdir, k - 1), str(prev_best))
                     _write_json(roll_file, {"checkpoint": str(prev_best), "beta": beta_of_round(cfg, k),
                                             "episodes": rollout(cfg, policy_planner(cfg, variables, k), k, progress)})
                 rolls = json.loads(roll_file.read_text())["episodes"]
@@ -466,12 +517,16 @@ def run_dagger(cfg: Config, workdir: str | Path, rounds: int | None = None, prog
                                   f"{last['total_steps']}; run the same command again to resume")
             _write_json(trained, {"round": k, "steps": last["step"], "train_samples": samples})
         samples = json.loads(trained.read_text())["train_samples"]
-        # evaluated with this command's settings (a resumed run may change eval.*), not the round's saved ones
+        step_dir = interpolate_round(cfg, workdir, k) if k >= 1 and cfg.dagger.interpolate < 1.0 \
+            else round_checkpoint(cfg, workdir, k)
+        # evaluated with this command's settings (a resumed run may change eval.*), not the
+        # round's saved ones, and again when what stands for the round changed
         report_file = run / "eval" / "report.json"
         report = json.loads(report_file.read_text()) if report_file.is_file() else None
-        if report is None or report.get("meta", {}).get("eval") != eval_stamp(rcfg):
-            _, variables = load_for_inference(run, "best", cfg=rcfg)
-            report = evaluate_round(rcfg, variables, run / "eval", progress)
+        meta = (report or {}).get("meta", {})
+        if report is None or meta.get("eval") != eval_stamp(rcfg) or meta.get("checkpoint") != str(step_dir):
+            _, variables = load_for_inference(run, str(step_dir), cfg=rcfg)
+            report = evaluate_round(rcfg, variables, run / "eval", progress, checkpoint=str(step_dir))
         records.append(round_record(k, report, labels, samples))
         (workdir / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in records))
         plot_rounds(records, workdir / "dagger.png")
