@@ -41,7 +41,8 @@ command's closed-loop settings (eval.*, dagger.eval_episodes / eval_seed) and ma
 resumed run changes them. <workdir>/metrics.jsonl holds one line
 per finished round and <workdir>/dagger.png plots PSR and collision rate per round with their
 95% intervals. The last round's run directory is an ordinary run: `python evaluate.py
---workdir <workdir>/round_<R>` evaluates it on the held-out evaluation worlds.
+--workdir <workdir>/round_<R>` evaluates its best checkpoint on the held-out evaluation worlds,
+and `--checkpoint <workdir>/round_<R>/interpolated_<a>` its interpolation.
 """
 
 from __future__ import annotations
