@@ -14,6 +14,8 @@ import numpy as np
 import orbax.checkpoint as ocp
 import pytest
 
+from jparking.train.checkpoint import resolve_checkpoint
+
 REPO = Path(__file__).resolve().parents[1]
 SETS = ["data.num_workers=0", "train.val_greedy_samples=4", "train.log_every_steps=1",
         "train.schedule=constant", "train.learning_rate=3e-3", "train.epochs=1",
@@ -84,8 +86,8 @@ def test_quickstart_runs_end_to_end_and_resumes(tmp_path):
     out4 = _quickstart(wd, "eval.seed=2000000", "eval.trajectory_pub_frequency=2", "dagger.interpolate=0.25")
     mixed_dir = wd / "round_01" / "interpolated_0.25"
     ckptr = ocp.StandardCheckpointer()
-    start = ckptr.restore(_best(wd / "round_00") / "variables")
-    tuned = ckptr.restore(_best(wd / "round_01") / "variables")
+    start = ckptr.restore(resolve_checkpoint(wd / "round_00", "best") / "variables")
+    tuned = ckptr.restore(resolve_checkpoint(wd / "round_01", "best") / "variables")
     mixed = ckptr.restore(mixed_dir / "variables")
     ckptr.close()
     moved = 0.0
@@ -99,12 +101,6 @@ def test_quickstart_runs_end_to_end_and_resumes(tmp_path):
     rounds = [json.loads(line) for line in (wd / "metrics.jsonl").read_text().splitlines()]
     best = max(rounds, key=lambda r: (r["psr"], r["round"]))["round"]
     held_out = json.loads((wd / "eval" / "report.json").read_text())["meta"]["checkpoint"]
-    assert held_out == (str(mixed_dir) if best == 1 else str(_best(wd / "round_00"))), out4[-2000:]
+    assert held_out == (str(mixed_dir) if best == 1 else str(resolve_checkpoint(wd / "round_00", "best"))), out4[-2000:]
     assert (wd / "round_01" / "rollouts.json").stat().st_mtime_ns == stamps[1]
     assert trained_steps() == steps
-
-
-def _best(run):
-    from jparking.train.checkpoint import resolve_checkpoint
-
-    return resolve_checkpoint(run, "best")

@@ -60,6 +60,7 @@ from typing import Sequence
 import numpy as np
 
 from jparking.config import Config, ConfigError, load_config, save_config
+from jparking.errors import UserError
 
 log = logging.getLogger("jparking.dagger")
 
@@ -86,10 +87,11 @@ def round_checkpoint(cfg: Config, workdir: Path, k: int) -> Path:
 
 
 def interpolate_round(cfg: Config, workdir: Path, k: int) -> Path:
-    """Write round k's interpolation (1 − a)·start + a·fine-tuned (a = dagger.interpolate, every
+    """The checkpoint step directory that stands for round k (`round_checkpoint`), written first
+    when it is an interpolation: (1 − a)·start + a·fine-tuned (a = dagger.interpolate, every
     array of params and batch_stats; start: round k−1's checkpoint) to round_<k>/interpolated_<a>/
-    unless it is there from the same a and checkpoints; returns that step directory. Written
-    beside and renamed into place, so a kill leaves the old one or none."""
+    unless it is there from the same a and checkpoints. Written beside and renamed into place,
+    so a kill leaves the old one or none."""
     import shutil
 
     import jax
@@ -97,9 +99,11 @@ def interpolate_round(cfg: Config, workdir: Path, k: int) -> Path:
 
     from jparking.train.checkpoint import resolve_checkpoint
 
+    out = round_checkpoint(cfg, workdir, k)
+    if k == 0 or cfg.dagger.interpolate >= 1.0:
+        return out
     a = cfg.dagger.interpolate
     start, tuned = round_checkpoint(cfg, workdir, k - 1), resolve_checkpoint(round_dir(workdir, k), "best")
-    out = round_checkpoint(cfg, workdir, k)
     stamp = {"interpolate": a, "start": str(start), "fine_tuned": str(tuned)}
     done = out / "INTERPOLATED.json"
     if done.is_file() and json.loads(done.read_text()) == stamp:
@@ -107,6 +111,11 @@ def interpolate_round(cfg: Config, workdir: Path, k: int) -> Path:
     ckptr = ocp.StandardCheckpointer()
     try:
         v0, v1 = (ckptr.restore(Path(d) / "variables") for d in (start, tuned))
+        shapes = [jax.tree.map(np.shape, v) for v in (v0, v1)]
+        if shapes[0] != shapes[1]:
+            raise UserError(f"dagger.interpolate: {start} and {tuned} are checkpoints of different "
+                            "networks (their arrays' names or shapes differ); a round fine-tunes its "
+                            "start, so both must be of this workdir's model config")
         mixed = jax.tree.map(lambda x, y: ((1.0 - a) * np.asarray(x, np.float64) + a * np.asarray(y, np.float64))
                              .astype(np.asarray(y).dtype), v0, v1)
         tmp = out.with_name(out.name + ".tmp")
@@ -518,8 +527,7 @@ def run_dagger(cfg: Config, workdir: str | Path, rounds: int | None = None, prog
                                   f"{last['total_steps']}; run the same command again to resume")
             _write_json(trained, {"round": k, "steps": last["step"], "train_samples": samples})
         samples = json.loads(trained.read_text())["train_samples"]
-        step_dir = interpolate_round(cfg, workdir, k) if k >= 1 and cfg.dagger.interpolate < 1.0 \
-            else round_checkpoint(cfg, workdir, k)
+        step_dir = interpolate_round(cfg, workdir, k)
         # evaluated with this command's settings (a resumed run may change eval.*), not the
         # round's saved ones, and again when what stands for the round changed
         report_file = run / "eval" / "report.json"
@@ -562,6 +570,9 @@ def main(argv=None) -> int:
     except Interrupted as e:
         print(f"dagger: {e}", file=sys.stderr)
         return 1
+    except (UserError, FileNotFoundError) as e:  # bad input or a missing file: named, no traceback
+        print(f"dagger: error: {e}", file=sys.stderr)
+        return 2
     return 0
 
 

@@ -82,6 +82,49 @@ def test_best_round_is_the_best_on_the_validation_worlds():
         dagger.best_round([])
 
 
+def _save_best(run, variables):
+    from jparking.train.checkpoint import RunCheckpoints
+
+    ckpts = RunCheckpoints(run)
+    ckpts.save_best(0, variables, {"step": np.int32(0)}, {"note": "by hand"}, val_loss=1.0)
+    ckpts.wait()
+    ckpts.close()
+
+
+def test_interpolated_round_by_hand_and_of_different_networks(tmp_path):
+    """Round 1 stands as 0.25·round 0 + 0.75·its own, in real orbax files; round 0, or a = 1,
+    is the round's best checkpoint itself; two networks that differ are an error naming both."""
+    import orbax.checkpoint as ocp
+
+    from jparking.errors import UserError
+    from jparking.train.checkpoint import resolve_checkpoint
+
+    w0 = {"params": {"w": np.array([[1.0, 2.0, 3.0]], np.float32)}, "batch_stats": {"m": np.array([4.0], np.float32)}}
+    w1 = {"params": {"w": np.array([[5.0, 6.0, 11.0]], np.float32)}, "batch_stats": {"m": np.array([0.0], np.float32)}}
+    _save_best(dagger.round_dir(tmp_path, 0), w0)
+    _save_best(dagger.round_dir(tmp_path, 1), w1)
+    cfg = _cfg("dagger.interpolate=0.75")
+    assert dagger.interpolate_round(cfg, tmp_path, 0) == resolve_checkpoint(dagger.round_dir(tmp_path, 0), "best")
+    assert dagger.interpolate_round(_cfg("dagger.interpolate=1.0"), tmp_path, 1) \
+        == resolve_checkpoint(dagger.round_dir(tmp_path, 1), "best")
+    out = dagger.interpolate_round(cfg, tmp_path, 1)
+    assert out == tmp_path / "round_01" / "interpolated_0.75"
+    ckptr = ocp.StandardCheckpointer()
+    got = ckptr.restore(out / "variables")
+    ckptr.close()
+    np.testing.assert_array_equal(got["params"]["w"], [[4.0, 5.0, 9.0]])  # 0.25·(1, 2, 3) + 0.75·(5, 6, 11)
+    np.testing.assert_array_equal(got["batch_stats"]["m"], [1.0])
+    assert got["params"]["w"].dtype == np.float32
+
+    other = tmp_path / "other"
+    _save_best(dagger.round_dir(other, 0), w0)
+    _save_best(dagger.round_dir(other, 1), {**w1, "params": {"w": np.zeros((2, 3), np.float32)}})
+    with pytest.raises(UserError, match="different networks") as e:
+        dagger.interpolate_round(cfg, other, 1)
+    assert str(dagger.round_dir(other, 0)) in str(e.value) and str(dagger.round_dir(other, 1)) in str(e.value)
+    assert not (dagger.round_dir(other, 1) / "interpolated_0.75").exists()
+
+
 def test_labelled_tasks_start_at_the_visited_pose_and_end_parked(rollouts, tmp_path):
     cfg, eps = rollouts
     jobs = dagger.label_jobs(cfg, eps, 1, tmp_path)
