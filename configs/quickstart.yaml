@@ -86,7 +86,9 @@ dagger:
   # half the learning rate. Measured on 150 validation-split episodes (docs/dagger.md, at 2 Hz):
   # 63.3% -> 79.3% (an earlier 1-Hz recipe on held-out episodes: one run 63.3% -> 74.0%, another
   # 60.7% -> 55.3%). The quickstart evaluates the round with the best PSR on the validation
-  # worlds (dagger.eval_episodes). rounds: 0 is the plain run.
+  # worlds (dagger.eval_episodes). rounds: 0 is the plain run. A second round from the
+  # interpolated first (docs/dagger.md, one training run, ~13 minutes more on 2 cores): +13.3
+  # points on the validation split, +11.3 on 150 held-out episodes. To try it: rounds: 2
   rounds: 1
   # The round stands as the average of its fine-tuned weights and its start's (docs/dagger.md,
   # "Interpolating a round with its start"): one round moved a policy by -19 to +31 points on
