@@ -9,10 +9,11 @@ AISTATS 2011) closes that gap: each round drives the current policy in closed lo
 oracle what it should have done from every state it visited, adds those answers to the data and
 trains again. Here one round k >= 1 is
 
-    roll out    the checkpoint of round k-1 (its best, or its interpolation below) on `dagger.rollout_episodes` training-split
-                worlds (seed dagger.seed + k; lots of the "train" seed space, which no
-                validation or evaluation lot can have), with beta-mixing (`dagger.beta`): a
-                re-plan is the oracle's with probability beta·beta_decay^(k-1)
+    roll out    the checkpoint of round k-1 (its best, or its interpolation below) on
+                `dagger.rollout_episodes` training-split worlds (seed dagger.seed + k; lots of the
+                "train" seed space, which no validation or evaluation lot can have), with
+                beta-mixing (`dagger.beta`): a re-plan is the oracle's with probability
+                beta·beta_decay^(k-1)
     label       `dagger.states_per_episode` (`states_per_failed_episode` for a roll-out that did
                 not park) of the states the car was in when it re-planned,
                 each with the oracle's maneuver from exactly that pose (the simulator's
@@ -499,12 +500,12 @@ def run_dagger(cfg: Config, workdir: str | Path, rounds: int | None = None, prog
         rcfg = round_config(cfg, k, data_dir)
         labels = None
         if k >= 1:
-            prev_best = round_checkpoint(cfg, workdir, k - 1)
+            start = round_checkpoint(cfg, workdir, k - 1)
             roll_file, label_file = run / "rollouts.json", run / "labels.json"
             if not label_file.is_file():
                 if not roll_file.is_file():
-                    _, variables = load_for_inference(round_dir(workdir, k - 1), str(prev_best))
-                    _write_json(roll_file, {"checkpoint": str(prev_best), "beta": beta_of_round(cfg, k),
+                    _, variables = load_for_inference(round_dir(workdir, k - 1), str(start))
+                    _write_json(roll_file, {"checkpoint": str(start), "beta": beta_of_round(cfg, k),
                                             "episodes": rollout(cfg, policy_planner(cfg, variables, k), k, progress)})
                 rolls = json.loads(roll_file.read_text())["episodes"]
                 jobs = label_jobs(cfg, rolls, k, data_dir)
@@ -514,7 +515,7 @@ def run_dagger(cfg: Config, workdir: str | Path, rounds: int | None = None, prog
                     outcomes[ep["outcome"]] = outcomes.get(ep["outcome"], 0) + 1
                 _write_json(label_file, {**got, "rollout_outcomes": outcomes})
             labels = json.loads(label_file.read_text())
-            init_from = prev_best
+            init_from = start
         else:
             init_from = None
         trained = run / "TRAINED.json"
