@@ -21,7 +21,9 @@ SETS = ["data.num_workers=0", "train.val_greedy_samples=4", "train.log_every_ste
         "train.schedule=constant", "train.learning_rate=3e-3", "train.epochs=1",
         "sim.train_tasks=3", "sim.val_tasks=1", "sim.render_size=[192,108]", "eval.workers=1",
         "dagger.rounds=1", "dagger.rollout_episodes=2", "dagger.states_per_episode=2", "dagger.epochs_per_round=1",
-        "dagger.eval_episodes=2"]
+        "dagger.eval_episodes=2", "dagger.lr_scale=1.0"]
+# (dagger.lr_scale 1: the round fine-tunes at round 0's learning rate, a constant of the compiled
+# train step, so that both load one program from the persistent compilation cache)
 
 
 def _quickstart(workdir, *extra):

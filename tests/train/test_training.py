@@ -113,31 +113,6 @@ def _average_and_raw(workdir):
     return load_for_inference(workdir, "latest")[1]["params"], raw
 
 
-def test_moving_average_run_saves_the_average_and_resumes(tmp_path, small_dataset):
-    from jparking.models import init_variables
-    from jparking.train.state import seed_keys
-
-    wd = tmp_path / "ema"
-    sets = ("train.epochs=1", "train.ema_decay=0.5")
-    _train(wd, small_dataset, *sets, max_steps=1)
-    e1, raw1 = _average_and_raw(wd)
-    cfg = load_config(TINY, [*FAST, *sets])
-    p0 = jax.jit(lambda: init_variables(cfg, seed_keys(cfg)[0], batch_size=1))()["params"]
-    moved = [float(np.abs(np.asarray(a) - np.asarray(b)).max()) for a, b in zip(jax.tree.leaves(raw1), jax.tree.leaves(p0))]
-    assert max(moved) > 1e-3  # the step moved the raw parameters, so the check below can tell
-    for e, r, p in zip(*(jax.tree.leaves(t) for t in (e1, raw1, p0))):  # step 0: d = 0.1
-        np.testing.assert_allclose(np.asarray(e), 0.1 * np.asarray(p) + 0.9 * np.asarray(r), rtol=1e-5, atol=1e-6)
-    r = _train(wd, small_dataset, *sets, max_steps=2)
-    assert "resumed from" in r.stderr
-    e2, raw2 = _average_and_raw(wd)
-    d = 2 / 11  # step 1
-    for a, b, c in zip(*(jax.tree.leaves(t) for t in (e2, e1, raw2))):
-        np.testing.assert_allclose(np.asarray(a), d * np.asarray(b) + (1 - d) * np.asarray(c), rtol=1e-5, atol=1e-6)
-    # the same workdir with the average turned off no longer matches its checkpoint: a clear error
-    r = _train(wd, small_dataset, "train.epochs=1", max_steps=3, check=False)
-    assert r.returncode != 0 and "train.ema_decay" in r.stderr and "checkpoints/latest" in r.stderr, r.stderr[-2000:]
-
-
 def _final_params(workdir):
     _, variables = load_for_inference(workdir, "latest")
     return jax.tree.leaves(variables)
@@ -245,25 +220,52 @@ def test_sigterm_saves_and_exits_cleanly(tmp_path, small_dataset):
     assert step < 50 * (47 // 4)
 
 
-def test_bev_seg_head_trains_and_is_validated(tmp_path):
-    """With the auxiliary head: a finite BEV loss in the train metrics, the head's parameters
-    move off their initial values, and validation reports the BEV accuracy and IoUs and draws
-    bev_seg.png. (Labels are random here: this checks the plumbing, not learning.) The token
-    loss's options (input noise, soft labels) and the heading head are on too, so that this one
-    compile covers them: training reports their objective, validation the plain cross-entropy
-    and the heading's angle error."""
+def test_bev_seg_head_and_moving_average_train_resume_and_validate(tmp_path):
+    """One run with the options that change the train step, so that one compile covers them: the
+    auxiliary BEV head, the token loss's input noise and soft labels, the heading head and the
+    parameters' moving average.
+
+    The average: after step 1 it is 0.1 * the initial parameters + 0.9 * the raw ones, and a
+    resumed step 2 averages with d = 2/11 from there; the checkpoint holds the average as its
+    variables and the raw parameters in its train part; the workdir with the average turned off
+    is a clear error. Then the epoch ends: a finite BEV and heading loss in the train metrics, the
+    heads' parameters off their initial values, and validation reports the BEV accuracy and IoUs,
+    the plain cross-entropy and the heading's angle error, and draws bev_seg.png. (Labels are
+    random here: this checks the plumbing, not learning.)"""
+    from jparking.models import init_variables
+    from jparking.train.state import seed_keys
+
     grid = ((-10.0, 10.0, 0.4), (-10.0, 10.0, 0.4))  # configs/tiny.yaml's
     data = write_small_dataset(tmp_path / "data", bev_bounds=grid)
     wd = tmp_path / "seg"
-    _train(wd, data, "model.bev_seg_head=true", "train.bev_seg_weight=1.0", "train.epochs=1", "data.frame_step=3",
-           "train.token_input_noise=2", "train.token_label_sigma=3", "model.heading_head=true",
-           "train.heading_weight=0.5")
+    sets = ("model.bev_seg_head=true", "train.bev_seg_weight=1.0", "train.epochs=1", "data.frame_step=3",
+            "train.token_input_noise=2", "train.token_label_sigma=3", "model.heading_head=true",
+            "train.heading_weight=0.5", "train.ema_decay=0.5")
+    _train(wd, data, *sets, max_steps=1)
+    e1, raw1 = _average_and_raw(wd)
+    cfg = load_config(TINY, [*FAST, *sets])
+    p0 = jax.jit(lambda: init_variables(cfg, seed_keys(cfg)[0], batch_size=1))()["params"]
+    moved = [float(np.abs(np.asarray(a) - np.asarray(b)).max()) for a, b in zip(jax.tree.leaves(raw1), jax.tree.leaves(p0))]
+    assert max(moved) > 1e-3  # the step moved the raw parameters, so the check below can tell
+    for e, r, p in zip(*(jax.tree.leaves(t) for t in (e1, raw1, p0)), strict=True):  # step 0: d = 0.1
+        np.testing.assert_allclose(np.asarray(e), 0.1 * np.asarray(p) + 0.9 * np.asarray(r), rtol=1e-5, atol=1e-6)
+    r = _train(wd, data, *sets, max_steps=2)
+    assert "resumed from" in r.stderr
+    e2, raw2 = _average_and_raw(wd)
+    d = 2 / 11  # step 1
+    for a, b, c in zip(*(jax.tree.leaves(t) for t in (e2, e1, raw2)), strict=True):
+        np.testing.assert_allclose(np.asarray(a), d * np.asarray(b) + (1 - d) * np.asarray(c), rtol=1e-5, atol=1e-6)
+    # the same workdir with the average turned off no longer matches its checkpoint: a clear error
+    r = _train(wd, data, *sets[:-1], max_steps=3, check=False)
+    assert r.returncode != 0 and "train.ema_decay" in r.stderr and "checkpoints/latest" in r.stderr, r.stderr[-2000:]
+
+    _train(wd, data, *sets)  # to the end of the epoch, with its validation
     train = _records(wd)
-    assert len(train) == (7 + 5 + 4) // 4  # frames 0, 3, 6, ... of tasks of 20, 15, 12 frames
+    assert [t["step"] for t in train] == [1, 2, 3, 4]  # frames 0, 3, 6, ... of tasks of 20, 15, 12 frames
     assert all(np.isfinite(r["bev_seg_loss"]) and r["bev_seg_loss"] > 0 for r in train)
     assert all(np.isfinite(r["heading_loss"]) and r["heading_loss"] > 0 for r in train)
     assert all(np.isfinite(r["loss"]) and r["loss"] > r["bev_seg_loss"] + 0.5 * r["heading_loss"] for r in train)
-    params = load_for_inference(wd, "latest")[1]["params"]
+    params = load_for_inference(wd, "latest")[1]["params"]  # the average
     assert np.all(np.asarray(params["heading_head"]["fc2"]["bias"]) != 0.0)  # starts at 0; the loss moved it
     head = params["bev_seg_head"]
     # BatchNorm starts at scale 1, bias 0 and the last conv's bias at 0: the BEV loss moved them
