@@ -34,6 +34,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import logging
+import math
 import re
 import struct
 from pathlib import Path
@@ -235,10 +236,16 @@ def _read_poses(task: Path) -> tuple[np.ndarray, np.ndarray]:
         if missing:
             raise DatasetError(f"{task}: measurements/{f:04d}.json lacks pose field(s) {missing}")
         try:
-            poses[f] = geometry.pose_dict_to_matrix({k: float(rec[k]) for k in POSE_KEYS})
-            yaw_deg[f] = float(rec["yaw"])
+            pose = {k: float(rec[k]) for k in POSE_KEYS}
         except (TypeError, ValueError):
             raise DatasetError(f"{task}: measurements/{f:04d}.json has a non-numeric pose field") from None
+        # JSON's NaN and Infinity parse as floats and would reach the tokens and the loss
+        bad = [k for k, v in pose.items() if not math.isfinite(v)]
+        if bad:
+            raise DatasetError(f"{task}: measurements/{f:04d}.json has non-finite pose field(s) "
+                               + ", ".join(f"{k} = {pose[k]}" for k in bad))
+        poses[f] = geometry.pose_dict_to_matrix(pose)
+        yaw_deg[f] = pose["yaw"]
     return poses, yaw_deg
 
 

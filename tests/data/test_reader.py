@@ -161,7 +161,7 @@ def _task(root):
 
 
 @pytest.mark.parametrize("case", ["missing_png", "corrupt_png", "bad_json", "missing_field", "gap",
-                                  "no_camera_config", "out_of_range"])
+                                  "non_finite", "no_camera_config", "out_of_range"])
 def test_bad_input_is_named(small_dataset, case):
     t = _task(small_dataset)
     frame = None
@@ -177,6 +177,10 @@ def test_bad_input_is_named(small_dataset, case):
     elif case == "missing_field":
         (t / "measurements" / "0007.json").write_text(json.dumps({"x": 1, "y": 2, "z": 0, "roll": 0, "yaw": 0}))
         reason = "lacks pose field(s) ['pitch']"
+    elif case == "non_finite":
+        p = json.loads((t / "measurements" / "0005.json").read_text())
+        (t / "measurements" / "0005.json").write_text(json.dumps({**p, "y": float("nan"), "yaw": float("inf")}))
+        reason = "measurements/0005.json has non-finite pose field(s) y = nan, yaw = inf"
     elif case == "gap":
         (t / "measurements" / "0010.json").unlink()
         reason = "gap in frame numbering, missing measurements/0010.json"
