@@ -2,6 +2,7 @@
 
     python -m jparking.quickstart [--config configs/quickstart.yaml] [--workdir runs/quickstart]
                                   [--episodes N] [--blind-check sky|blank|none] [--set section.key=value ...]
+                                  [--no-progress]
 
 Installed, `jparking-quickstart [...]` is the same command.
 
@@ -43,6 +44,7 @@ def main(argv=None) -> int:
     ap.add_argument("--blind-check", default="sky", choices=("sky", "blank", "none"),
                     help="also run every episode with the cameras ablated (default: sky; none: skip)")
     ap.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE")
+    ap.add_argument("--no-progress", action="store_true", help="no progress bars (logs of background jobs)")
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s: %(message)s")
     logging.getLogger("absl").setLevel(logging.WARNING)
@@ -63,7 +65,7 @@ def main(argv=None) -> int:
     rounds = cfg.dagger.rounds
     print(f"[1/3 data + 2/3 train, {rounds} closed-loop round(s)] {workdir} (config {args.config})", flush=True)
     try:
-        records = run_dagger(cfg, workdir, rounds)
+        records = run_dagger(cfg, workdir, rounds, progress=not args.no_progress)
     except Interrupted as e:
         print(f"stopped: {e}", file=sys.stderr)
         return 1
@@ -93,7 +95,8 @@ def main(argv=None) -> int:
         saved, variables = load_for_inference(run, str(step_dir))
         run_evaluation(saved.replace(eval=cfg.eval), "model", variables, out, episodes=args.episodes,
                        data_dir=str(workdir / "data"), open_loop=True, checkpoint=str(step_dir),
-                       meta={"quickstart": stamp}, blind_check=blind_check)
+                       meta={"quickstart": stamp}, blind_check=blind_check,
+                       progress=not args.no_progress)
     print((out / "report.md").read_text())
     pictures = sorted(str(p) for p in out.glob("*.png")) + sorted(str(p) for p in out.glob("*.gif"))
     if (workdir / "dagger.png").is_file():

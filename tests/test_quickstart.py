@@ -2,9 +2,11 @@
 one closed-loop learning round -> closed-loop evaluation, the report and pictures written; a
 second run continues (nothing is regenerated, rolled out, relabelled, retrained or re-evaluated);
 a third with other closed-loop settings evaluates again with them, and trains nothing; a fourth
-with dagger.interpolate stands the round's interpolation with its start in for the round."""
+with dagger.interpolate stands the round's interpolation with its start in for the round.
+--no-progress keeps progress bars out of the first run's output."""
 
 import json
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -26,20 +28,26 @@ SETS = ["data.num_workers=0", "train.val_greedy_samples=4", "train.log_every_ste
 # train step, so that both load one program from the persistent compilation cache)
 
 
-def _quickstart(workdir, *extra):
+def _quickstart(workdir, *extra, flags=()):
     cmd = [sys.executable, "-m", "jparking.quickstart", "--config", str(REPO / "configs" / "tiny.yaml"),
-           "--workdir", str(workdir), "--episodes", "2"]
+           "--workdir", str(workdir), "--episodes", "2", *flags]
     for s in [*SETS, *extra]:
         cmd += ["--set", s]
     r = subprocess.run(cmd, capture_output=True, text=True, timeout=900, cwd=REPO)
     assert r.returncode == 0, r.stderr[-3000:]
-    return r.stdout
+    return r
+
+
+# a tqdm bar: "  5/66 [00:20<00:23, ..."
+BAR = re.compile(r"\d+/\d+ \[\d+:\d+")
 
 
 @pytest.mark.slow
 def test_quickstart_runs_end_to_end_and_resumes(tmp_path):
     wd = tmp_path / "qs"
-    out = _quickstart(wd)
+    r = _quickstart(wd, flags=("--no-progress",))
+    out = r.stdout
+    assert not BAR.search(r.stderr), r.stderr[-3000:]  # generation, training, roll-outs, evaluation
     report = json.loads((wd / "eval" / "report.json").read_text())
     assert report["overall"]["episodes"] == 2 and len(report["episodes"]) == 2
     assert {e["outcome"] for e in report["episodes"]} <= {"success", "violation", "no_slot", "collision", "timeout"}
@@ -64,7 +72,7 @@ def test_quickstart_runs_end_to_end_and_resumes(tmp_path):
     steps = trained_steps()
     stamps = [(wd / f).stat().st_mtime_ns for f in ("eval/report.json", "round_01/rollouts.json", "round_01/labels.json")]
 
-    out2 = _quickstart(wd)
+    out2 = _quickstart(wd).stdout
     assert "[3/3 evaluate] up to date" in out2
     assert [(wd / f).stat().st_mtime_ns for f in ("eval/report.json", "round_01/rollouts.json",
                                                  "round_01/labels.json")] == stamps
@@ -72,8 +80,10 @@ def test_quickstart_runs_end_to_end_and_resumes(tmp_path):
 
     # other closed-loop settings: both rounds and the held-out episodes are evaluated again with
     # them (not with the settings saved beside the checkpoints), and nothing is trained again
-    out3 = _quickstart(wd, "eval.seed=2000000", "eval.trajectory_pub_frequency=2")
+    r3 = _quickstart(wd, "eval.seed=2000000", "eval.trajectory_pub_frequency=2")
+    out3 = r3.stdout
     assert "[3/3 evaluate] closed loop" in out3
+    assert BAR.search(r3.stderr)  # without --no-progress its evaluations show their bars
     report = json.loads((wd / "eval" / "report.json").read_text())
     assert report["meta"]["seed"] == 2000000
     assert report["meta"]["quickstart"]["eval"]["trajectory_pub_frequency"] == 2
@@ -85,7 +95,7 @@ def test_quickstart_runs_end_to_end_and_resumes(tmp_path):
 
     # the round interpolated with its start: written once, evaluated in the round's place, and
     # the held-out evaluation of the chosen round's checkpoint; nothing trained or rolled out again
-    out4 = _quickstart(wd, "eval.seed=2000000", "eval.trajectory_pub_frequency=2", "dagger.interpolate=0.25")
+    out4 = _quickstart(wd, "eval.seed=2000000", "eval.trajectory_pub_frequency=2", "dagger.interpolate=0.25").stdout
     mixed_dir = wd / "round_01" / "interpolated_0.25"
     ckptr = ocp.StandardCheckpointer()
     start = ckptr.restore(resolve_checkpoint(wd / "round_00", "best") / "variables")

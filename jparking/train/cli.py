@@ -24,6 +24,7 @@ def parse_args(argv=None):
     ap.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
                     help="override a config value (repeatable)")
     ap.add_argument("--max-steps", type=int, default=None, help="stop after this many steps in total")
+    ap.add_argument("--no-progress", action="store_true", help="no progress bars (logs of background jobs)")
     ap.add_argument("--coordinator", default=None, help="HOST:PORT of process 0 for multi-process runs")
     ap.add_argument("--num-processes", type=int, default=None)
     ap.add_argument("--process-id", type=int, default=None)
@@ -60,7 +61,8 @@ def main(argv=None) -> int:
     from jparking.train.trainer import NonFiniteLoss, train_and_evaluate
 
     try:
-        last = train_and_evaluate(cfg, args.workdir, args.data, max_steps=args.max_steps)
+        last = train_and_evaluate(cfg, args.workdir, args.data, max_steps=args.max_steps,
+                                  progress=not args.no_progress)
     except PeerLost as e:
         exit_now(str(e), 3)  # not through JAX's exit handler: it would wait for the lost process
     except (NonFiniteLoss, FileNotFoundError, UserError) as e:  # anything else is a bug: its traceback

@@ -492,7 +492,7 @@ def run_dagger(cfg: Config, workdir: str | Path, rounds: int | None = None, prog
     cfg = resolve_config(cfg)  # model.kernels "auto" -> this backend's, as train.py's runs record it
     save_config(cfg, workdir / "config.yaml")
     data_dir = workdir / "data"
-    ensure_dataset(cfg, data_dir)
+    ensure_dataset(cfg, data_dir, progress=progress)
     records = []
     for k in range(rounds + 1):
         run = round_dir(workdir, k)
@@ -522,7 +522,7 @@ def run_dagger(cfg: Config, workdir: str | Path, rounds: int | None = None, prog
         if not trained.is_file():
             # the samples this round trains on (later rounds add tasks to the same folder)
             samples = len(scan_split(data_dir, rcfg.data.train_split, rcfg.data)[0])
-            last = train_and_evaluate(rcfg, run, str(data_dir), init_from=init_from)
+            last = train_and_evaluate(rcfg, run, str(data_dir), init_from=init_from, progress=progress)
             if last["step"] < last["total_steps"]:  # stopped by SIGTERM/SIGINT, saved
                 raise Interrupted(f"round {k}: training stopped at step {last['step']} of "
                                   f"{last['total_steps']}; run the same command again to resume")

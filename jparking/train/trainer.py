@@ -130,14 +130,15 @@ def _data_dir(cfg: Config, workdir: Path, data_dir: str | None) -> Path:
     return workdir / "data"
 
 
-def ensure_dataset(cfg: Config, data_dir: Path, watchdog: Watchdog | None = None) -> None:
+def ensure_dataset(cfg: Config, data_dir: Path, watchdog: Watchdog | None = None, progress: bool = True) -> None:
     """Generate the synthetic dataset when the config asks for it and the folder holds none.
 
     A generated dataset is marked complete by `<data_dir>/GENERATED.json`; a folder without the
     mark (an interrupted generation) is generated anew. With several processes each writes its
     shard (`generate_dataset(shard=(k, N))`, the bytes one process would write) into the folder
     they share, and they meet at coordination-service barriers bounded by
-    `train.barrier_timeout_s` (`distributed.barrier`); `watchdog` hears of every task written.
+    `train.barrier_timeout_s` (`distributed.barrier`); `watchdog` hears of every task written;
+    `progress` False: no progress bar.
     """
     marker = data_dir / "GENERATED.json"
     train_dir = data_dir / cfg.data.train_split
@@ -164,7 +165,7 @@ def ensure_dataset(cfg: Config, data_dir: Path, watchdog: Watchdog | None = None
     log.info("generating the synthetic dataset in %s%s", data_dir, f" (shard {k} of {n})" if n > 1 else "")
     test_delay("JPARKING_TEST_GENERATE_DELAY_S")
     generate_dataset(data_dir, *args, scenes=cfg.sim.scenes, workers=cfg.sim.workers, sim_cfg=cfg.sim,
-                     progress=k == 0, split_dirs=splits,
+                     progress=progress and k == 0, split_dirs=splits,
                      bev_grid=BevGrid.from_model(cfg.model), shard=(k, n) if n > 1 else None,
                      on_task=None if watchdog is None else lambda: watchdog.progress("a dataset task written"))
     barrier("jparking: dataset generated", timeout, f"the other processes to write their shards of {data_dir}")
@@ -234,13 +235,15 @@ class MetricWriter:
 
 
 def train_and_evaluate(cfg: Config, workdir: str | Path, data_dir: str | None = None,
-                       *, max_steps: int | None = None, init_from: str | Path | None = None) -> dict:
+                       *, max_steps: int | None = None, init_from: str | Path | None = None,
+                       progress: bool = True) -> dict:
     """Train `cfg` in `workdir`, resuming from its latest checkpoint; returns the last metrics.
 
     `max_steps` stops early after that many global steps in total (tests, smoke runs).
     `init_from` (a checkpoint step directory) warm-starts a run that has no checkpoint of its
     own yet: its params and BatchNorm statistics, with a fresh optimiser and step 0
     (fine-tuning, e.g. a closed-loop learning round); a run that resumes ignores it.
+    `progress` False: no progress bars (the per-epoch validation lines and metrics.jsonl stay).
     """
     workdir = Path(workdir)
     workdir.mkdir(parents=True, exist_ok=True)
@@ -264,7 +267,7 @@ def train_and_evaluate(cfg: Config, workdir: str | Path, data_dir: str | None = 
 
     # ------------------------------------------------------------------ input
     ddir = _data_dir(cfg, workdir, data_dir)
-    ensure_dataset(cfg, ddir, watchdog)
+    ensure_dataset(cfg, ddir, watchdog, progress)
     bev_grid = BevGrid.from_model(cfg.model) if cfg.model.bev_seg_head else None  # read bev_gt maps
     train_samples, train_skips = scan_split(ddir, cfg.data.train_split, cfg.data, bev_grid)
     val_split = cfg.data.val_split
@@ -403,7 +406,7 @@ def train_and_evaluate(cfg: Config, workdir: str | Path, data_dir: str | None = 
     step = int(jax.device_get(state.step))
     last: dict = {}
     t0, seen = time.time(), 0
-    bar = tqdm(total=total, initial=step, disable=not main, dynamic_ncols=True, desc="train")
+    bar = tqdm(total=total, initial=step, disable=not (main and progress), dynamic_ncols=True, desc="train")
     lost = None
     # The host never waits for a step, except to read the metrics at a log step or before a
     # checkpoint: the next batches are on the devices while a step runs (DeviceFeed). Several

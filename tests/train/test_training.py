@@ -35,8 +35,9 @@ FAST = ["data.num_workers=0", "train.val_greedy_samples=4", "train.log_every_ste
         "train.schedule=constant", "train.learning_rate=3e-3"]
 
 
-def _train(workdir, data, *sets, env=None, max_steps=None, timeout=600, check=True):
-    cmd = [sys.executable, str(REPO / "train.py"), "--config", TINY, "--workdir", str(workdir), "--data", str(data)]
+def _train(workdir, data, *sets, env=None, max_steps=None, timeout=600, check=True, flags=()):
+    cmd = [sys.executable, str(REPO / "train.py"), "--config", TINY, "--workdir", str(workdir), "--data", str(data),
+           *flags]
     for s in (*FAST, *sets):
         cmd += ["--set", s]
     if max_steps:
@@ -62,7 +63,8 @@ def test_cosine_schedule_is_stepped_per_epoch():
 
 def test_loss_falls_and_checkpoints(tmp_path, small_dataset):
     wd = tmp_path / "run"
-    _train(wd, small_dataset, "train.epochs=4", "train.val_every_epochs=2")
+    r = _train(wd, small_dataset, "train.epochs=4", "train.val_every_epochs=2")
+    assert "train: 100%" in r.stderr  # the progress bar
     recs = _records(wd)
     first = np.mean([r["loss"] for r in recs[:3]])
     final = np.mean([r["loss"] for r in recs[-3:]])
@@ -76,9 +78,9 @@ def test_loss_falls_and_checkpoints(tmp_path, small_dataset):
     assert written.model.kernels == ("cpu" if jax.default_backend() == "cpu" else "xla")
     cfg, variables = load_for_inference(wd, "best")
     assert "params" in variables and "batch_stats" in variables
-    # a second start resumes at the end: nothing more to do
-    r = _train(wd, small_dataset, "train.epochs=4", "train.val_every_epochs=2")
-    assert "resumed from" in r.stderr
+    # a second start resumes at the end: nothing more to do, and --no-progress shows no bar
+    r = _train(wd, small_dataset, "train.epochs=4", "train.val_every_epochs=2", flags=("--no-progress",))
+    assert "resumed from" in r.stderr and "train: 100%" not in r.stderr
 
 
 def test_moving_average_by_hand():
