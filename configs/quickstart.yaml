@@ -87,9 +87,8 @@ dagger:
   # 63.3% -> 79.3% (an earlier 1-Hz recipe on held-out episodes: one run 63.3% -> 74.0%, another
   # 60.7% -> 55.3%). The quickstart evaluates the round with the best PSR on the validation
   # worlds (dagger.eval_episodes). rounds: 0 is the plain run. A second round from the
-  # interpolated first (docs/dagger.md, ~13 minutes more on 2 cores): +13.3 points on the
-  # validation split and +11.3 on 150 held-out episodes with one training seed, -2.7 on the
-  # validation split with another. To try it: rounds: 2
+  # interpolated first (docs/dagger.md, 10-13 minutes more on 2 cores) moved the validation
+  # split by +13.3, -2.7 and -14.0 points in three training runs: not taken. To try it: rounds: 2
   rounds: 1
   # The round stands as the average of its fine-tuned weights and its start's (docs/dagger.md,
   # "Interpolating a round with its start"): one round moved a policy by -19 to +31 points on
