@@ -74,3 +74,14 @@ def test_train_a_user_error_is_one_line(tmp_path, monkeypatch, capsys):
     monkeypatch.setattr(trainer, "train_and_evaluate", mistake)
     assert cli.main(["--config", str(REPO / "configs" / "tiny.yaml"), "--workdir", str(tmp_path)]) == 1
     assert capsys.readouterr().err == "error: checkpoint X does not match the config's network\n"
+
+
+def test_dagger_a_missing_dataset_is_one_line_naming_its_folder(tmp_path, capsys):
+    from jparking.train import dagger
+
+    wd = tmp_path / "run"
+    args = ["--config", str(REPO / "configs" / "tiny.yaml"), "--workdir", str(wd), "--set", "data.source=directory"]
+    assert dagger.main(args) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and err.startswith(f"dagger: error: {wd / 'data'}: no dataset"), err
+    assert "--data" not in err  # the command has no such flag: its data live in <workdir>/data

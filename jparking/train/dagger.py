@@ -492,7 +492,8 @@ def run_dagger(cfg: Config, workdir: str | Path, rounds: int | None = None, prog
     cfg = resolve_config(cfg)  # model.kernels "auto" -> this backend's, as train.py's runs record it
     save_config(cfg, workdir / "config.yaml")
     data_dir = workdir / "data"
-    ensure_dataset(cfg, data_dir, progress=progress)
+    ensure_dataset(cfg, data_dir, progress=progress,
+                   hint="put one there (the rounds add their tasks to it) or set data.source: synthetic")
     records = []
     for k in range(rounds + 1):
         run = round_dir(workdir, k)

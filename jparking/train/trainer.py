@@ -130,7 +130,8 @@ def _data_dir(cfg: Config, workdir: Path, data_dir: str | None) -> Path:
     return workdir / "data"
 
 
-def ensure_dataset(cfg: Config, data_dir: Path, watchdog: Watchdog | None = None, progress: bool = True) -> None:
+def ensure_dataset(cfg: Config, data_dir: Path, watchdog: Watchdog | None = None, progress: bool = True,
+                   *, hint: str = "pass --data DIR or set data.source: synthetic") -> None:
     """Generate the synthetic dataset when the config asks for it and the folder holds none.
 
     A generated dataset is marked complete by `<data_dir>/GENERATED.json`; a folder without the
@@ -138,15 +139,14 @@ def ensure_dataset(cfg: Config, data_dir: Path, watchdog: Watchdog | None = None
     shard (`generate_dataset(shard=(k, N))`, the bytes one process would write) into the folder
     they share, and they meet at coordination-service barriers bounded by
     `train.barrier_timeout_s` (`distributed.barrier`); `watchdog` hears of every task written;
-    `progress` False: no progress bar.
+    `progress` False: no progress bar; `hint` ends the error of a missing dataset (what to do).
     """
     marker = data_dir / "GENERATED.json"
     train_dir = data_dir / cfg.data.train_split
     have = train_dir.is_dir() and any(train_dir.iterdir())
     if cfg.data.source != "synthetic":
         if not have:
-            raise FileNotFoundError(f"{data_dir}: no dataset (expected {train_dir}/<scene>/<task>); "
-                                    "pass --data DIR or set data.source: synthetic")
+            raise FileNotFoundError(f"{data_dir}: no dataset (expected {train_dir}/<scene>/<task>); {hint}")
         return
     if have and marker.is_file():
         return
