@@ -61,11 +61,12 @@ def main(argv=None) -> int:
     from jparking.train.trainer import NonFiniteLoss
 
     workdir = Path(args.workdir)
+    progress = not args.no_progress
     t0 = time.time()
     rounds = cfg.dagger.rounds
     print(f"[1/3 data + 2/3 train, {rounds} closed-loop round(s)] {workdir} (config {args.config})", flush=True)
     try:
-        records = run_dagger(cfg, workdir, rounds, progress=not args.no_progress)
+        records = run_dagger(cfg, workdir, rounds, progress=progress)
     except Interrupted as e:
         print(f"stopped: {e}", file=sys.stderr)
         return 1
@@ -95,8 +96,7 @@ def main(argv=None) -> int:
         saved, variables = load_for_inference(run, str(step_dir))
         run_evaluation(saved.replace(eval=cfg.eval), "model", variables, out, episodes=args.episodes,
                        data_dir=str(workdir / "data"), open_loop=True, checkpoint=str(step_dir),
-                       meta={"quickstart": stamp}, blind_check=blind_check,
-                       progress=not args.no_progress)
+                       meta={"quickstart": stamp}, blind_check=blind_check, progress=progress)
     print((out / "report.md").read_text())
     pictures = sorted(str(p) for p in out.glob("*.png")) + sorted(str(p) for p in out.glob("*.gif"))
     if (workdir / "dagger.png").is_file():
