@@ -39,6 +39,8 @@ model:
   # `oriented` (the parked car's rectangle, heading included) parked 55-74% in the runs there,
   # but as often blind as sighted: with the heading given, the network planned from the target
   # alone. Its failures are mostly headings: ~1/5 of episodes end in the slot >10° askew (PVR).
+  # `square_coverage` (the square around the point itself, not its 0.4 m cell) puts the car on
+  # the point but parked less: 52.7% of 150 validation-split episodes against 70.0.
   target_shape: square
   # The auxiliary BEV segmentation head on the simulator's bev_gt maps (README); off here. Measured
   # (docs/dagger.md, 150 held-out episodes): with the oriented target it changes nothing (74.0%

@@ -169,8 +169,10 @@ class ModelConfig:
     # Shape of the ones in the target heat map: "square" (the reference: ±target_range around the
     # target point) or "oriented": the region a car parked at the target covers, from
     # target_range behind the rear axle to target_length ahead of it along the parked heading,
-    # ±target_range across it, so that the slot's orientation is part of the target.
-    target_shape: Literal["square", "oriented"] = "square"
+    # ±target_range across it, so that the slot's orientation is part of the target; or
+    # "square_coverage": the square around the target point itself, each cell holding the share
+    # of its area inside it, so that the map tells the target finer than its cell.
+    target_shape: Literal["square", "oriented", "square_coverage"] = "square"
     target_length: float = 3.7
     # Jitter the target cell in training by trunc(u·2T − T) cells per axis, u ~ U[0, 1),
     # T = int(target_noise_threshold / BEV resolution) (the reference's rule). With T = 1 that is
@@ -506,6 +508,10 @@ class EvalConfig:
     # path gives the shape, the target the stop. Without it the car stops wherever the latest
     # plan's noisy end lies, and since it only reverses, those ends ratchet it ever deeper.
     clip_plan_at_target: bool = True
+    # Bend each model plan so that it ends on the target point (after the clip above, that moves
+    # the end sideways onto it), adding at most this share of the car's tightest curvature
+    # (tan(max_steer) / wheelbase); 0 = the network's path as it is (the reference).
+    bend_plan_to_target: float = 0.0
     # How the controller drives the model's plan: "reverse" throughout (the reference's plans
     # are reversing segments), or "path": forward or in reverse as the path's first step leaves
     # the car, turning back at every cusp of the de-tokenized points (a plan that pulls forward
@@ -518,6 +524,7 @@ class EvalConfig:
 
     def __post_init__(self):
         _positive(self, "episodes", "trajectory_pub_frequency", "target_speed", "timeout_s", "workers")
+        _nonnegative(self, "bend_plan_to_target")
         _in(self, "plan_directions", ("reverse", "path"))
 
 

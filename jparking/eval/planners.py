@@ -158,6 +158,7 @@ class ModelPlanner:
         intr, extr, _ = camera_matrices(load_camera_config(told), cfg.data.image_size)
         self.intrinsics = intr.astype(np.float32)
         self.extrinsics = extr.astype(np.float32)
+        self.max_curvature = math.tan(math.radians(cfg.sim.max_steer_deg)) / cfg.sim.wheelbase
 
     def plan_arrays(self, images: np.ndarray, target: np.ndarray, intrinsics: np.ndarray | None = None,
                     extrinsics: np.ndarray | None = None) -> dict[str, np.ndarray]:
@@ -201,16 +202,19 @@ class ModelPlanner:
                 continue
             raw = np.asarray(res["raw_points"][i][:n], np.float64)
             smooth = np.asarray(res["points"][i], np.float64)
-            plans.append(model_plan(raw, smooth, np.asarray(observations[i].target_ego, np.float64), self.cfg.eval))
+            plans.append(model_plan(raw, smooth, np.asarray(observations[i].target_ego, np.float64), self.cfg.eval,
+                                    self.max_curvature))
         return plans
 
 
-def model_plan(raw: np.ndarray, smooth: np.ndarray, target_ego: np.ndarray, eval_cfg: EvalConfig) -> Plan:
+def model_plan(raw: np.ndarray, smooth: np.ndarray, target_ego: np.ndarray, eval_cfg: EvalConfig,
+               max_curvature: float = 0.0) -> Plan:
     """The plan driven from the network's de-tokenized points `raw` (K, 2) and their Bézier
     smoothing `smooth` (P, 2), both in the ego frame: the ego origin prepended, ended where it
-    passes closest to `target_ego` (`eval.clip_plan_at_target`). With `eval.plan_directions`
-    "path", a plan whose (clipped) raw points turn back is driven on those points, its
-    directions read from them (`ModelPlanner`)."""
+    passes closest to `target_ego` (`eval.clip_plan_at_target`), then bent onto the target
+    (`eval.bend_plan_to_target` × `max_curvature`, the car's tightest curvature, 1/m; see
+    `bend_to_point`). With `eval.plan_directions` "path", a plan whose (clipped) raw points turn
+    back is driven on those points, its directions read from them (`ModelPlanner`)."""
     origin = np.zeros((1, 2))
     clip = (lambda xy: clip_at_closest_approach(xy, target_ego)) if eval_cfg.clip_plan_at_target else (lambda xy: xy)
     xy = clip(np.concatenate([origin, smooth]))
@@ -219,7 +223,30 @@ def model_plan(raw: np.ndarray, smooth: np.ndarray, target_ego: np.ndarray, eval
         points = clip(np.concatenate([origin, raw]))
         if len(points) > 2 and np.any(np.diff(path_directions(points)) != 0):
             xy = points
+    if eval_cfg.bend_plan_to_target > 0:
+        xy = bend_to_point(xy, target_ego, eval_cfg.bend_plan_to_target * max_curvature)
     return Plan(xy, None, raw, read)
+
+
+def bend_to_point(xy: np.ndarray, point: np.ndarray, max_added_curvature: float) -> np.ndarray:
+    """The polyline xy (M, 2), bent so that its end moves onto `point` (2,): each point moves
+    by w(u)·c, with c = point − xy[−1], u its arc length over the whole length L, and
+    w(u) = 3u² − 2u³, so the start and both end headings stay as they were. The bend adds at
+    most 6|c|/L² of curvature (the largest |w''| is 6); where that would exceed
+    `max_added_curvature` (1/m), c is shortened to keep within it, and the end moves only part of
+    the way (a short plan cannot move the car sideways)."""
+    xy = np.asarray(xy, np.float64)
+    if len(xy) < 2:
+        return xy
+    s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(xy, axis=0), axis=1))])
+    length = s[-1]
+    c = np.asarray(point, np.float64) - xy[-1]
+    gap = float(np.linalg.norm(c))
+    if length < 1e-6 or gap < 1e-9:
+        return xy
+    c = c * min(1.0, max_added_curvature * length * length / (6.0 * gap))
+    u = s / length
+    return xy + (u * u * (3.0 - 2.0 * u))[:, None] * c
 
 
 def clip_at_closest_approach(xy: np.ndarray, point: np.ndarray) -> np.ndarray:

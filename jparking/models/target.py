@@ -10,6 +10,13 @@ the target cell. As in the reference's formulas (Python int casts, truncation to
   trunc(u·2T − T) cells per axis, u ~ U[0, 1), T = int(target_noise_threshold / res).
 Squares that reach past the border are clipped to the grid.
 
+`target_shape: square_coverage` (jparking's option) draws the same square without rounding the
+target to its cell: each cell holds the share of its area inside the square of half-side
+(r + ½)·res centred on the target point itself, the product of its overlaps along x and y, so
+cells inside are 1, cells outside 0 and the border cells say where in its cell the target
+lies. The reference's map tells a target only to the cell (0.4 m on the quickstart's grid,
+0.1 m on the reference's). The training jitter moves the target point by trunc(u·2T − T)·res.
+
 `target_shape: oriented` (jparking's option, not the reference's) takes a (B, 3) target
 (x, y, parked heading) and marks the cells whose centres lie in the rectangle a car parked there
 covers: from −target_range to +target_length along the heading, ±target_range across it; the
@@ -35,6 +42,8 @@ def target_heatmap(target_b2: jax.Array, model: ModelConfig, noise_rng: jax.Arra
     """The (B, X, Y, 1) float32 target map; `noise_rng` jitters the target cell (training)."""
     if model.target_shape == "oriented":
         return oriented_heatmap(target_b2, model, noise_rng)
+    if model.target_shape == "square_coverage":
+        return coverage_heatmap(target_b2, model, noise_rng)
     nx, ny, _ = model.bev_shape
     cells = target_cells(target_b2, model)
     if noise_rng is not None:
@@ -49,17 +58,25 @@ def target_heatmap(target_b2: jax.Array, model: ModelConfig, noise_rng: jax.Arra
     return (in_x[:, :, None] & in_y[:, None, :]).astype(jnp.float32)[..., None]
 
 
+def _jittered_point(target: jax.Array, model: ModelConfig, noise_rng: jax.Array | None) -> jax.Array:
+    """The target point (B, 2) metres, moved by trunc(u·2T − T) cells per axis when `noise_rng`
+    is given (training)."""
+    res_x, res_y = model.bev_x_bound[2], model.bev_y_bound[2]
+    xy = target[:, :2].astype(jnp.float32)
+    if noise_rng is None:
+        return xy
+    t = int(model.target_noise_threshold / res_x)
+    u = jax.random.uniform(noise_rng, xy.shape)
+    return xy + jnp.trunc(u * 2 * t - t) * jnp.array([res_x, res_y], jnp.float32)
+
+
 def oriented_heatmap(target_b3: jax.Array, model: ModelConfig, noise_rng: jax.Array | None = None) -> jax.Array:
     """(B, 3) target (x, y metres, heading rad) -> (B, X, Y, 1): ones on the parked car's rectangle."""
     if target_b3.shape[-1] != 3:
         raise ValueError(f"model.target_shape 'oriented' needs targets (B, 3) = x, y, heading; got {target_b3.shape}")
     nx, ny, _ = model.bev_shape
     res_x, res_y = model.bev_x_bound[2], model.bev_y_bound[2]
-    xy = target_b3[:, :2].astype(jnp.float32)
-    if noise_rng is not None:
-        t = int(model.target_noise_threshold / res_x)
-        u = jax.random.uniform(noise_rng, xy.shape)
-        xy = xy + jnp.trunc(u * 2 * t - t) * jnp.array([res_x, res_y], jnp.float32)
+    xy = _jittered_point(target_b3, model, noise_rng)
     cx = model.bev_x_bound[0] + (jnp.arange(nx, dtype=jnp.float32) + 0.5) * res_x  # (X,)
     cy = model.bev_y_bound[0] + (jnp.arange(ny, dtype=jnp.float32) + 0.5) * res_y  # (Y,)
     dx = cx[None, :, None] - xy[:, 0, None, None]  # (B, X, 1)
@@ -70,3 +87,23 @@ def oriented_heatmap(target_b3: jax.Array, model: ModelConfig, noise_rng: jax.Ar
     across = -dx * s + dy * c
     inside = (along >= -model.target_range) & (along <= model.target_length) & (jnp.abs(across) <= model.target_range)
     return inside.astype(jnp.float32)[..., None]
+
+
+def _cell_overlap(centre_b: jax.Array, half: float, lo: float, res: float, n: int) -> jax.Array:
+    """(B,) interval centres → (B, n): the share of each cell [lo + i·res, lo + (i+1)·res] inside
+    [centre − half, centre + half]."""
+    edges = lo + res * jnp.arange(n, dtype=jnp.float32)
+    inside = jnp.minimum(edges[None, :] + res, centre_b[:, None] + half) - jnp.maximum(edges[None, :], centre_b[:, None] - half)
+    return jnp.clip(inside / res, 0.0, 1.0)
+
+
+def coverage_heatmap(target_b2: jax.Array, model: ModelConfig, noise_rng: jax.Array | None = None) -> jax.Array:
+    """`target_shape: square_coverage`: the (B, X, Y, 1) share of each cell's area inside the
+    square of half-side (r + ½)·res around the target point (module docstring)."""
+    nx, ny, _ = model.bev_shape
+    res_x, res_y = model.bev_x_bound[2], model.bev_y_bound[2]
+    point = _jittered_point(target_b2, model, noise_rng)
+    r = int(model.target_range / res_x)
+    over_x = _cell_overlap(point[:, 0], (r + 0.5) * res_x, model.bev_x_bound[0], res_x, nx)
+    over_y = _cell_overlap(point[:, 1], (r + 0.5) * res_y, model.bev_y_bound[0], res_y, ny)
+    return (over_x[:, :, None] * over_y[:, None, :])[..., None]

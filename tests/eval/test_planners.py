@@ -1,13 +1,13 @@
 """The model planner's plan from the network's points: clipped at the target
-(`eval.clip_plan_at_target`), driven in reverse or in the directions read from it
-(`eval.plan_directions`)."""
+(`eval.clip_plan_at_target`), bent onto it (`eval.bend_plan_to_target`), driven in reverse or in
+the directions read from it (`eval.plan_directions`)."""
 
 import dataclasses
 
 import numpy as np
 
 from jparking.config import EvalConfig
-from jparking.eval.planners import clip_at_closest_approach, model_plan
+from jparking.eval.planners import bend_to_point, clip_at_closest_approach, model_plan
 from jparking.sim.controller import split_path
 
 
@@ -84,3 +84,34 @@ def test_path_directions_drive_raw_points_that_turn_back():
     plan = model_plan(over, rev[1:], rev[-1], cfg)
     np.testing.assert_allclose(plan.xy[1:], rev[1:], atol=1e-9)
     assert [s.direction for s in split_path(plan.xy, None, read_directions=True)] == [-1]
+
+
+def test_a_bent_plan_ends_on_the_point_with_its_headings_kept():
+    # 4 m straight back along -x in 0.1 m steps; the point 0.1 m to its left at the end
+    xy = np.stack([-np.linspace(0.0, 4.0, 41), np.zeros(41)], axis=1)
+    out = bend_to_point(xy, np.array([-4.0, 0.1]), max_added_curvature=1.0)
+    np.testing.assert_allclose(out[:, 0], xy[:, 0])  # the offset is sideways only
+    np.testing.assert_allclose(out[-1], [-4.0, 0.1], atol=1e-12)
+    np.testing.assert_allclose(out[20], [-2.0, 0.05], atol=1e-12)  # w(1/2) = 3/4 - 2/8 = 1/2
+    np.testing.assert_allclose(out[10, 1], 0.1 * (3 / 16 - 2 / 64), atol=1e-12)  # w(1/4) = 5/32
+    np.testing.assert_allclose(out[0], [0.0, 0.0])
+    # both end headings kept: w'(0) = w'(1) = 0, so the first and last steps turn by O(step²)
+    for a, b in ((out[0], out[1]), (out[-2], out[-1])):
+        assert abs(np.arctan2(b[1] - a[1], a[0] - b[0])) < 2e-3
+    # the added curvature 6 · 0.1 / 4² = 0.0375 1/m; a cap of 0.01 moves the end 0.01/0.0375 of the way
+    capped = bend_to_point(xy, np.array([-4.0, 0.1]), max_added_curvature=0.01)
+    np.testing.assert_allclose(capped[-1], [-4.0, 0.1 * 0.01 / 0.0375], atol=1e-12)
+
+
+def test_a_plan_beside_the_target_is_clipped_then_bent_onto_it():
+    t = np.linspace(0, 1, 40)
+    smooth = np.stack([-6 * t, 0.8 * t ** 2], axis=1)[1:]
+    target = np.array([-3.0, 0.6])
+    clipped = model_plan(smooth, smooth, target, EvalConfig()).xy
+    bent = model_plan(smooth, smooth, target, dataclasses.replace(EvalConfig(), bend_plan_to_target=1.0),
+                      max_curvature=1.0).xy
+    assert len(bent) == len(clipped)
+    np.testing.assert_allclose(bent[-1], target, atol=1e-12)
+    np.testing.assert_allclose(bent[0], [0.0, 0.0])
+    # off (the default) leaves the clipped plan as it is
+    np.testing.assert_allclose(model_plan(smooth, smooth, target, EvalConfig(), max_curvature=0.25).xy, clipped)
