@@ -148,6 +148,7 @@ class ModelPlanner:
         import jax
 
         from jparking.models import make_plan_fn
+        from jparking.sim.expert import min_turning_radius
 
         self.cfg = cfg
         self.batch_size = max(int(batch_size), 1)
@@ -158,7 +159,7 @@ class ModelPlanner:
         intr, extr, _ = camera_matrices(load_camera_config(told), cfg.data.image_size)
         self.intrinsics = intr.astype(np.float32)
         self.extrinsics = extr.astype(np.float32)
-        self.max_curvature = math.tan(math.radians(cfg.sim.max_steer_deg)) / cfg.sim.wheelbase
+        self.max_curvature = 1.0 / min_turning_radius(cfg.sim)  # the car's tightest curvature (1/m)
 
     def plan_arrays(self, images: np.ndarray, target: np.ndarray, intrinsics: np.ndarray | None = None,
                     extrinsics: np.ndarray | None = None) -> dict[str, np.ndarray]:
