@@ -439,6 +439,12 @@ class SimConfig:
     # expert plans around both; a planner that does not look cannot.
     misparked_prob: float = 0.0
     aisle_obstacle_prob: float = 0.0
+    # Slot rows that lean (jparking's; 0 keeps the paper's perpendicular slots, and the same
+    # lots, bit for bit): each lot's rows are turned from perpendicular to the aisle by an angle
+    # drawn uniformly within ±this many degrees (both rows mirror each other, as on a one-way
+    # aisle). The target point alone then no longer fixes the parked heading: the slot's lines
+    # and its neighbours, which only the cameras show, do.
+    slot_lean_deg: float = 0.0
     # Write each frame's ground-truth bird's-eye map (bev_gt/NNNN.png: free, occupied, target
     # slot on the model's BEV grid) into the task folder, for model.bev_seg_head; the
     # reference's loader ignores it.
@@ -461,6 +467,8 @@ class SimConfig:
             if not 0.0 <= getattr(self, name) <= 1.0:
                 _fail(self, name, getattr(self, name), "a fraction in [0, 1]")
         _nonnegative(self, "recovery_offset_m", "recovery_yaw_deg", "rig_move_m", "rig_tilt_deg", "rig_fov_deg")
+        if not 0.0 <= self.slot_lean_deg <= 30.0:
+            _fail(self, "slot_lean_deg", self.slot_lean_deg, "degrees in [0, 30]")
         if self.rig_tilt_deg > 90.0 or self.rig_fov_deg >= 90.0:
             _fail(self, "rig_tilt_deg", (self.rig_tilt_deg, self.rig_fov_deg),
                   "rig_tilt_deg at most 90 and rig_fov_deg below 90 degrees")

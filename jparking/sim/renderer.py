@@ -489,8 +489,10 @@ def ground_texture(scene: Scene, res: float, rng: np.random.Generator) -> np.nda
     # outside the slot rows (ground lots): kerb and pavement/grass bands
     if s.kind == "ground":
         outer = np.zeros((h, w), np.float32)
-        ymin_rows = min(sl.center[1] - sl.depth / 2 for sl in s.slots)
-        ymax_rows = max(sl.center[1] + sl.depth / 2 for sl in s.slots)
+        # how far each slot reaches across the aisle (its depth, or more when its row leans)
+        reach = [0.5 * (sl.depth * abs(math.sin(sl.yaw)) + sl.width * abs(math.cos(sl.yaw))) for sl in s.slots]
+        ymin_rows = min(sl.center[1] - r for sl, r in zip(s.slots, reach))
+        ymax_rows = max(sl.center[1] + r for sl, r in zip(s.slots, reach))
         band = 0.6
         for yb, sgn in ((ymax_rows + band, 1), (ymin_rows - band, -1)):
             far = yb + sgn * 100

@@ -3,7 +3,9 @@
 The world frame is the lot's own frame: the aisle runs along world x, centred on y = 0, between
 two rows of perpendicular slots. Row +1 lies at y > 0 (slot mouths at y = +aisle/2), row −1 at
 y < 0. A slot's `yaw` is the heading of a car parked nose-out in it after reversing in, i.e. it
-points from the slot towards the aisle (−π/2 for row +1, +π/2 for row −1).
+points from the slot towards the aisle (−π/2 for row +1, +π/2 for row −1; with
+`sim.slot_lean_deg` the rows lean by a drawn angle λ, −π/2 + λ and π/2 − λ, and a slot's
+mouth corner nearest the aisle lies on its edge).
 
 Scenes follow the paper's categories:
 - A: nothing beside the target slot (its neighbours are empty, no pillar or wall next to it);
@@ -55,7 +57,7 @@ def _t(xs) -> tuple[float, ...]:
 
 @dataclass
 class Slot:
-    """A painted perpendicular slot. center: (x, y) world metres; yaw: heading (rad) of a car
+    """A painted slot (perpendicular to the aisle, or leaning). center: (x, y) world metres; yaw: heading (rad) of a car
     parked nose-out in it (slot -> aisle); width across, depth along the heading (metres)."""
 
     center: tuple[float, float]
@@ -245,14 +247,24 @@ def generate_scene(seed: int, scene_type: str, sim_cfg: SimConfig | None = None,
     has_opposite = under or rng.random() < 0.75
     rows = (1, -1) if has_opposite else (target_row,)
 
+    # Leaning rows (sim.slot_lean_deg): a stream of their own, drawn only when asked, so that
+    # perpendicular lots stay the same lots. Each slot is its rectangle turned by the lean; along
+    # the aisle the slots then repeat every width / cos(lean), and a row reaches `extent` deep.
+    lean = 0.0
+    if sim_cfg.slot_lean_deg > 0:
+        lean_rng = np.random.default_rng([int(seed), SCENE_TYPES.index(scene_type), 98])
+        lean = math.radians(lean_rng.uniform(-sim_cfg.slot_lean_deg, sim_cfg.slot_lean_deg))
+    along = 1.0 / math.cos(lean)
+    extent = depth * math.cos(lean) + slot_w * abs(math.sin(lean)) if lean else depth
+
     # Slot x positions along each row: uniform pitch, plus pillar gaps every `group` slots.
     def row_xs(n: int, shift: float) -> list[float]:
         xs, x = [], 0.0
         for i in range(n):
             if group and i and i % group == 0:
-                x += gap
+                x += gap * along if lean else gap
             xs.append(x)
-            x += slot_w
+            x += slot_w * along if lean else slot_w
         xs = np.asarray(xs)
         return list(xs - xs.mean() + shift)
 
@@ -271,7 +283,9 @@ def generate_scene(seed: int, scene_type: str, sim_cfg: SimConfig | None = None,
     for row in rows:
         xs = row_xs(n_per_row, 0.0 if row == target_row else rng.uniform(-0.5, 0.5) * slot_w)
         yaw = -math.pi / 2 if row == 1 else math.pi / 2
-        cy = row * (aisle / 2 + depth / 2)
+        if lean:  # row +1 turned by +lean, row -1 by -lean: mirror images across the aisle
+            yaw += row * lean
+        cy = row * (aisle / 2 + extent / 2)
         for i, x in enumerate(xs):
             if row == target_row and scene_type == "C" and feature == "side_wall":
                 # drop the slots beyond the wall (the row ends at the target)
@@ -323,7 +337,7 @@ def generate_scene(seed: int, scene_type: str, sim_cfg: SimConfig | None = None,
         x0, x1 = row_ends[0] - rng.uniform(3, 8), row_ends[1] + rng.uniform(3, 8)
         # back walls behind both rows (right behind the slots for a scene-C "back_wall") and end
         # walls; they touch but do not overlap
-        back = aisle / 2 + depth + (rng.uniform(0.1, 0.35) if feature == "back_wall" else rng.uniform(0.3, 0.8))
+        back = aisle / 2 + extent + (rng.uniform(0.1, 0.35) if feature == "back_wall" else rng.uniform(0.3, 0.8))
         for row in (1, -1):
             obstacles.append(Box((0.5 * (x0 + x1), row * (back + 0.15)), 0.0, x1 - x0, 0.3, h, 0.0, wall_col, "wall"))
         for x in (x0, x1):
@@ -339,7 +353,13 @@ def generate_scene(seed: int, scene_type: str, sim_cfg: SimConfig | None = None,
                 if near_target and scene_type != "C":
                     continue
                 size = min(gap - 0.05, rng.uniform(0.45, 0.7))
-                gy = row * (aisle / 2 + rng.uniform(0.3, 0.9))
+                inset = rng.uniform(0.3, 0.9)
+                gy = row * (aisle / 2 + inset)
+                if lean:  # in the gap's strip, `inset` in from the middle of the two slots' mouths
+                    ax, ay = math.cos(a.yaw), math.sin(a.yaw)
+                    mx = 0.5 * (a.center[0] + b.center[0]) + ax * depth / 2
+                    my = 0.5 * (a.center[1] + b.center[1]) + ay * depth / 2
+                    gx, gy = mx - ax * inset, my - ay * inset
                 obstacles.append(Box((gx, gy), 0.0, size, size, h, 0.0, pillar_col, "pillar"))
         bounds = (x0 - 1.0, x1 + 1.0, -back - 1.0, back + 1.0)
         light_level = rng.uniform(0.6, 0.9)
@@ -353,7 +373,7 @@ def generate_scene(seed: int, scene_type: str, sim_cfg: SimConfig | None = None,
         h = 0.0
         x_lo = min(s.center[0] for s in slots) - slot_w / 2
         x_hi = max(s.center[0] for s in slots) + slot_w / 2
-        ymax = aisle / 2 + depth + 3.0
+        ymax = aisle / 2 + extent + 3.0
         bounds = (x_lo - 8.0, x_hi + 8.0, -ymax - 6.0, ymax + 6.0)
         # a few buildings/hedges around the lot so the horizon has structure
         for row in (1, -1):
