@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from jparking.config import SimConfig
-from jparking.sim.scene import Scene, generate_scene, rects_overlap
+from jparking.sim.scene import Box, Scene, generate_scene, rects_overlap
 
 
 @pytest.mark.parametrize("scene_type", ["A", "B", "C"])
@@ -124,3 +124,66 @@ def test_clutter_off_keeps_the_lots_and_on_moves_neighbours_and_blocks_the_aisle
     lot, _, man, frames, _ = plan_task(TaskSpec("train", 1, "B", 0, ""), on)
     assert any(b.kind == "obstacle" for b in lot.obstacles)
     assert not collisions(lot, man.sample(0.05), on).any()
+
+
+def test_leaning_rows_off_keep_the_lots_and_on_turn_every_slot_of_a_row_alike():
+    lean_max = 20.0
+    on = SimConfig(slot_lean_deg=lean_max)
+    leans = []
+    for seed in range(5):
+        for kind, lot_kind in (("A", "ground"), ("B", "underground"), ("C", "ground"), ("C", "underground")):
+            plain = generate_scene(seed, kind, SimConfig(), kind=lot_kind)
+            assert generate_scene(seed, kind, SimConfig(slot_lean_deg=0.0), kind=lot_kind) == plain
+            s = generate_scene(seed, kind, on, kind=lot_kind)
+            assert s.target_index == plain.target_index and s.feature == plain.feature
+            by_row = {row: [sl for sl in s.slots if sl.row == row] for row in (1, -1)}
+            # each row turned from perpendicular by one angle, the two rows mirror images
+            lean = {row: [sl.yaw - (-np.pi / 2 if row == 1 else np.pi / 2) for sl in slots]
+                    for row, slots in by_row.items() if slots}
+            for row, angles in lean.items():
+                assert np.ptp(angles) < 1e-12
+                assert abs(angles[0]) <= np.radians(lean_max) + 1e-12
+            if len(lean) == 2:
+                assert lean[1][0] == pytest.approx(-lean[-1][0], abs=1e-12)
+            leans.append(lean[s.target.row][0])
+            for row, slots in by_row.items():
+                for sl in slots:
+                    # the corner nearest the aisle lies on its edge, the rest of the slot behind it
+                    near = np.min(np.abs(sl.corners[:, 1]))
+                    assert near == pytest.approx(s.aisle_width / 2, abs=1e-9)
+                    assert np.all(np.sign(sl.corners[:, 1]) == row)
+                # neighbours in a row do not overlap (shrunk by 1 mm: they share their side lines)
+                for a, b in zip(slots, slots[1:]):
+                    shrink = [Box(q.center, q.yaw, q.depth - 1e-3, q.width - 1e-3, 1.0, 0.0, (0, 0, 0), "x")
+                              for q in (a, b)]
+                    assert not rects_overlap(*shrink)
+            mains = [b for b in s.obstacles if b.kind not in ("car_cabin", "wheels", "wall")]
+            for i, a in enumerate(mains):
+                assert not any(rects_overlap(a, b) for b in mains[i + 1:]), (seed, kind, a.kind)
+            # a parked car stands along its slot's axis
+            for b in s.obstacles:
+                if b.kind == "car_body":
+                    slot = min(s.slots, key=lambda sl: np.hypot(*(np.asarray(sl.center) - b.center)))
+                    turn = (b.yaw - slot.yaw + np.pi / 2) % np.pi - np.pi / 2  # nose in or out
+                    assert abs(turn) < np.radians(10)
+    # the angles spread over the range, both ways
+    assert min(leans) < -np.radians(5) and max(leans) > np.radians(5)
+
+
+def test_lean_out_of_range_is_a_config_error():
+    from jparking.config import ConfigError
+
+    with pytest.raises(ConfigError, match="slot_lean_deg"):
+        SimConfig(slot_lean_deg=45.0)
+
+
+def test_the_expert_parks_in_a_leaning_row():
+    from jparking.sim.generate import TaskSpec, plan_task
+    from jparking.sim.vehicle import collisions
+
+    on = SimConfig(slot_lean_deg=20.0)
+    for index, kind in enumerate("ABC"):
+        lot, _, man, frames, _ = plan_task(TaskSpec("train", index, kind, 0, ""), on)
+        goal = lot.target_pose(on)
+        np.testing.assert_allclose(frames[-1], goal, atol=1e-6)
+        assert not collisions(lot, man.sample(0.05), on).any()
