@@ -1,7 +1,7 @@
 """A picture of one simulated world: its bird's-eye view with the expert's maneuver, and the
 four camera images at the start, halfway and parked.
 
-    python -m jparking.sim.preview --seed S [--scene A|B|C] [--kind ground|underground] --out FILE.png
+    python -m jparking.sim.preview --seed S [--scene A|B|C] [--kind ground|underground] [--set sim.KEY=VALUE] --out FILE.png
 """
 
 from __future__ import annotations
@@ -95,11 +95,18 @@ def main(argv=None) -> int:
     p.add_argument("--scene", default="A", choices=SCENE_TYPES, help="scene type")
     p.add_argument("--kind", choices=KINDS, help="ground lot or underground garage (default: drawn)")
     p.add_argument("--out", type=Path, required=True, help="PNG file to write")
+    p.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
+                   help="override a config default for the lot, e.g. sim.slot_lean_deg=20")
     args = p.parse_args(argv)
     if args.out.suffix.lower() != ".png":
         p.error(f"argument --out: expected a .png file, got {args.out}")
     check_writable(p, "--out", args.out.parent)
-    print(preview(args.seed, args.scene, args.out, args.kind))
+    from jparking.config import ConfigError, load_config
+    try:
+        sim_cfg = load_config(None, args.set).sim
+    except ConfigError as e:
+        p.error(f"argument --set: {e}")
+    print(preview(args.seed, args.scene, args.out, args.kind, sim_cfg))
     return 0
 
 

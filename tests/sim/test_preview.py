@@ -22,3 +22,5 @@ def test_preview_rejects_bad_arguments(tmp_path):
     assert r.returncode == 2 and "argument --scene" in r.stderr
     r = _run("--seed", "1", "--out", str(tmp_path / "p.jpg"))
     assert r.returncode == 2 and "argument --out" in r.stderr
+    r = _run("--seed", "1", "--set", "sim.slot_lean_deg=45", "--out", str(tmp_path / "p.png"))
+    assert r.returncode == 2 and "argument --set" in r.stderr and "slot_lean_deg" in r.stderr
