@@ -489,10 +489,8 @@ def ground_texture(scene: Scene, res: float, rng: np.random.Generator) -> np.nda
     # outside the slot rows (ground lots): kerb and pavement/grass bands
     if s.kind == "ground":
         outer = np.zeros((h, w), np.float32)
-        # how far each slot reaches across the aisle (its depth, or more when its row leans)
-        reach = [0.5 * (sl.depth * abs(math.sin(sl.yaw)) + sl.width * abs(math.cos(sl.yaw))) for sl in s.slots]
-        ymin_rows = min(sl.center[1] - r for sl, r in zip(s.slots, reach))
-        ymax_rows = max(sl.center[1] + r for sl, r in zip(s.slots, reach))
+        ymin_rows = min(sl.corners[:, 1].min() for sl in s.slots)  # a leaning row reaches deeper
+        ymax_rows = max(sl.corners[:, 1].max() for sl in s.slots)
         band = 0.6
         for yb, sgn in ((ymax_rows + band, 1), (ymin_rows - band, -1)):
             far = yb + sgn * 100

@@ -254,17 +254,17 @@ def generate_scene(seed: int, scene_type: str, sim_cfg: SimConfig | None = None,
     if sim_cfg.slot_lean_deg > 0:
         lean_rng = np.random.default_rng([int(seed), SCENE_TYPES.index(scene_type), 98])
         lean = math.radians(lean_rng.uniform(-sim_cfg.slot_lean_deg, sim_cfg.slot_lean_deg))
-    along = 1.0 / math.cos(lean)
-    extent = depth * math.cos(lean) + slot_w * abs(math.sin(lean)) if lean else depth
+    along = 1.0 / math.cos(lean)  # exactly 1 without a lean, as extent is then exactly depth
+    extent = depth * math.cos(lean) + slot_w * abs(math.sin(lean))
 
     # Slot x positions along each row: uniform pitch, plus pillar gaps every `group` slots.
     def row_xs(n: int, shift: float) -> list[float]:
         xs, x = [], 0.0
         for i in range(n):
             if group and i and i % group == 0:
-                x += gap * along if lean else gap
+                x += gap * along
             xs.append(x)
-            x += slot_w * along if lean else slot_w
+            x += slot_w * along
         xs = np.asarray(xs)
         return list(xs - xs.mean() + shift)
 
@@ -282,9 +282,8 @@ def generate_scene(seed: int, scene_type: str, sim_cfg: SimConfig | None = None,
     target_index = -1
     for row in rows:
         xs = row_xs(n_per_row, 0.0 if row == target_row else rng.uniform(-0.5, 0.5) * slot_w)
-        yaw = -math.pi / 2 if row == 1 else math.pi / 2
-        if lean:  # row +1 turned by +lean, row -1 by -lean: mirror images across the aisle
-            yaw += row * lean
+        # row +1 turned by +lean, row -1 by -lean: mirror images across the aisle
+        yaw = (-math.pi / 2 if row == 1 else math.pi / 2) + row * lean
         cy = row * (aisle / 2 + extent / 2)
         for i, x in enumerate(xs):
             if row == target_row and scene_type == "C" and feature == "side_wall":
