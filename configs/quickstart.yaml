@@ -32,6 +32,13 @@ model:
   tf_de_heads: 4
   tf_de_layers: 2
   tf_de_ff: 256
+  # The lift's depth distribution, supervised by the simulator's depth maps (train.depth_weight
+  # below; docs/design.md §4.1): each camera feature goes where along its ray the surface it
+  # shows is, instead of into every depth bin. Measured (docs/dagger.md, "Supervising the lift's
+  # depth"): on 150 validation-split episodes 78.0% against 70.0% without (+8.0 [+0.6, +15.2],
+  # paired), and the first policy of this file that parks clearly more often with its cameras
+  # than blind (on 150 held-out episodes 79.3% sighted, 65.3% blind).
+  use_depth_distribution: true
   # The target as the reference gives it: a square around the slot's centre, no heading, so the
   # slot's heading and its neighbours can only come from the cameras. Measured (docs/dagger.md,
   # this file's recipe on 3 x 150 held-out episodes): this square parks 75.6% sighted and
@@ -56,6 +63,9 @@ train:
   log_every_steps: 10
   val_greedy_samples: 64
   # bev_seg_weight: 1.0          (with model.bev_seg_head: true)
+  # The depth loss (with model.use_depth_distribution above): cross-entropy of the lift's depth
+  # bins against the true depth of each feature cell's ray, added to the token loss.
+  depth_weight: 1.0
   # A moving average of the parameters (docs/design.md §5): off here. Measured (docs/dagger.md),
   # on this file's behaviour cloning with the same raw parameters: 56.7% of 150 validation-split
   # episodes against the last parameters' 62.0%. To try it:

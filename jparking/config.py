@@ -333,6 +333,12 @@ class TrainConfig:
     # Weight of the heading loss (model.heading_head): the squared distance between the head's
     # (cos, sin) and the parked heading's, summed over the two and averaged over the batch.
     heading_weight: float = 0.0
+    # Weight of the depth loss (needs model.use_depth_distribution): the cross-entropy of the
+    # lift's depth logits against the bin nearest the true depth along each feature cell's ray
+    # (the simulator's depth_gt maps), averaged over the cells whose ray meets something within
+    # model.d_bound. 0 for the reference's recipe, whose depth distribution learns from the
+    # planning loss alone.
+    depth_weight: float = 0.0
     # Multi-process runs: the longest one process waits for the others, in seconds (to connect at
     # start-up, in a step's or validation's collectives, at a checkpoint's barriers, to save on
     # SIGTERM); past it the process exits with a line naming the checkpoint to resume from. Keep
@@ -352,7 +358,8 @@ class TrainConfig:
             _fail(self, "learning_rate", self.learning_rate, "a positive number")
         if self.weight_decay < 0 or self.grad_clip_norm < 0:
             _fail(self, "weight_decay", (self.weight_decay, self.grad_clip_norm), "non-negative numbers")
-        _nonnegative(self, "bev_seg_weight", "heading_weight", "token_label_sigma", "token_input_noise")
+        _nonnegative(self, "bev_seg_weight", "heading_weight", "depth_weight", "token_label_sigma",
+                     "token_input_noise")
         if not 0 <= self.ema_decay < 1:
             _fail(self, "ema_decay", self.ema_decay, "a number in [0, 1) (0: off)")
         if not 0 < self.token_label_mix <= 1:
@@ -449,6 +456,10 @@ class SimConfig:
     # slot on the model's BEV grid) into the task folder, for model.bev_seg_head; the
     # reference's loader ignores it.
     write_bev_gt: bool = True
+    # Write each frame's depth maps (depth_gt/NNNN.png: the four cameras' per-pixel depth along
+    # the optical axis, millimetres, stacked) into the task folder, for train.depth_weight; the
+    # reference's loader ignores it.
+    write_depth_gt: bool = True
 
     def __post_init__(self):
         bad = [s for s in self.scenes if s not in ("A", "B", "C")]
@@ -622,6 +633,10 @@ class Config:
             raise ConfigError(f"model.bev_seg_head = {str(m.bev_seg_head).lower()} with train.bev_seg_weight = "
                               f"{self.train.bev_seg_weight}: expected both on (weight > 0) or both off "
                               "(the head is trained by that loss alone)")
+        if self.train.depth_weight > 0 and not m.use_depth_distribution:
+            raise ConfigError(f"train.depth_weight = {self.train.depth_weight} with model.use_depth_distribution = "
+                              "false: the depth loss supervises the depth distribution; turn it on or set "
+                              "the weight to 0")
         if m.heading_head != (self.train.heading_weight > 0):
             raise ConfigError(f"model.heading_head = {str(m.heading_head).lower()} with train.heading_weight = "
                               f"{self.train.heading_weight}: expected both on (weight > 0) or both off "

@@ -101,6 +101,13 @@ def scale_intrinsics(k: np.ndarray, sx: float, sy: float) -> np.ndarray:
     return k
 
 
+def feature_pixels(image_hw: tuple[int, int], downsample: int) -> tuple[np.ndarray, np.ndarray]:
+    """Pixel coordinates (u (w,), v (h,)) of the camera feature map's cells in the network's
+    input image: u = linspace(0, W−1, W // downsample), v likewise (the lift-splat's frustum)."""
+    h_img, w_img = image_hw
+    return (np.linspace(0, w_img - 1, w_img // downsample), np.linspace(0, h_img - 1, h_img // downsample))
+
+
 def veh2cam(cam_pose_ego: np.ndarray) -> np.ndarray:
     """The extrinsic the model consumes: P · inverse(cam2veh) (ego -> optical camera frame)."""
     return EGO_TO_OPTICAL @ np.linalg.inv(cam_pose_ego)

@@ -21,10 +21,11 @@ def digest(root: Path) -> dict[str, str]:
 
 
 def write_task(root: Path, split: str, scene: str, task: str, poses_deg: np.ndarray,
-               seed: int = 0, bev_bounds: tuple | None = None) -> Path:
+               seed: int = 0, bev_bounds: tuple | None = None, depth: bool = False) -> Path:
     """Write one task: poses (F, 6) as x, y, z, roll, yaw, pitch (degrees), random tiny PNGs;
     with `bev_bounds` ((x_min, x_max, res), (y_min, y_max, res)) also bev_gt/ maps of random
-    labels 0-2 on that grid and its grid.json, as the simulator writes them."""
+    labels 0-2 on that grid and its grid.json, as the simulator writes them; with `depth`
+    depth_gt/ maps of random depths (0-15 m, the four cameras stacked)."""
     tdir = root / split / scene / task
     rng = np.random.default_rng(seed)
     cam = {name: {"extrinsics": dict(geometry.REFERENCE_CAMERA_CONFIG[name]["extrinsics"]),
@@ -39,7 +40,12 @@ def write_task(root: Path, split: str, scene: str, task: str, poses_deg: np.ndar
         (tdir / "bev_gt" / "grid.json").write_text(json.dumps({"x_bound": list(bev_bounds[0]),
                                                                "y_bound": list(bev_bounds[1])}))
         shape = [int(round((hi - lo) / res)) for lo, hi, res in bev_bounds]
+    if depth:
+        (tdir / "depth_gt").mkdir()
     for f, p in enumerate(poses_deg):
+        if depth:
+            cv2.imwrite(str(tdir / "depth_gt" / f"{f:04d}.png"),
+                        rng.integers(0, 15000, (4 * CAM_H, CAM_W), dtype=np.uint16))
         if bev_bounds is not None:
             cv2.imwrite(str(tdir / "bev_gt" / f"{f:04d}.png"), rng.integers(0, 3, shape, dtype=np.uint8))
         rec = dict(zip(("x", "y", "z", "roll", "yaw", "pitch"), map(float, p)))
@@ -66,11 +72,12 @@ def arc_poses(n: int, x0: float, y0: float, yaw0_deg: float, turn_deg: float, st
     return poses
 
 
-def write_small_dataset(tmp_path: Path, bev_bounds: tuple | None = None) -> Path:
-    """Four tasks (three train, one val); `bev_bounds`: with bev_gt/ maps on that grid."""
-    b = bev_bounds
-    write_task(tmp_path, "train", "scene0", "task0_right", arc_poses(20, 1.0, 2.0, 10.0, -60.0), seed=1, bev_bounds=b)
-    write_task(tmp_path, "train", "scene0", "task1_left", arc_poses(15, -3.0, 0.5, 90.0, 70.0), seed=2, bev_bounds=b)
-    write_task(tmp_path, "train", "scene1", "task0_left", arc_poses(12, 5.0, -1.0, -30.0, 55.0), seed=3, bev_bounds=b)
-    write_task(tmp_path, "val", "scene9", "task0_right", arc_poses(10, 0.0, 0.0, 0.0, -50.0), seed=4, bev_bounds=b)
+def write_small_dataset(tmp_path: Path, bev_bounds: tuple | None = None, depth: bool = False) -> Path:
+    """Four tasks (three train, one val); `bev_bounds`: with bev_gt/ maps on that grid; `depth`:
+    with depth_gt/ maps."""
+    b, d = bev_bounds, depth
+    write_task(tmp_path, "train", "scene0", "task0_right", arc_poses(20, 1.0, 2.0, 10.0, -60.0), 1, b, d)
+    write_task(tmp_path, "train", "scene0", "task1_left", arc_poses(15, -3.0, 0.5, 90.0, 70.0), 2, b, d)
+    write_task(tmp_path, "train", "scene1", "task0_left", arc_poses(12, 5.0, -1.0, -30.0, 55.0), 3, b, d)
+    write_task(tmp_path, "val", "scene9", "task0_right", arc_poses(10, 0.0, 0.0, 0.0, -50.0), 4, b, d)
     return tmp_path

@@ -162,6 +162,8 @@ def test_parkinge2e_process_dim_is_width_height(tmp_path):
     ("train: {bev_seg_weight: 0.5}", r"model.bev_seg_head = false with train.bev_seg_weight = 0.5"),
     ("model: {heading_head: true}", r"model.heading_head = true with train.heading_weight = 0.0: expected both on"),
     ("train: {heading_weight: -1}", r"train.heading_weight = -1.0: expected a non-negative"),
+    ("train: {depth_weight: 1.0}", r"train.depth_weight = 1.0 with model.use_depth_distribution = false"),
+    ("train: {depth_weight: -0.5}", r"train.depth_weight = -0.5: expected a non-negative"),
     ("train: {bev_seg_class_weights: [1, 0, 2]}", r"train.bev_seg_class_weights = \(1.0, 0.0, 2.0\): expected three positive"),
     ("sim: {write_bev_gt: 1}", r"sim.write_bev_gt = 1: expected true or false"),
     ("train: {token_label_sigma: -1}", r"train.token_label_sigma = -1.0: expected a non-negative"),

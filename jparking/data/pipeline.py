@@ -16,7 +16,9 @@ images (b, 4, H, W, 3) uint8 RGB (the model normalises them on the device), intr
 extrinsics (b, 4, 4, 4), target (b, 2),
 tokens (b, T) int32, points (b, P, 2) float32, num_points (b,) int32, index (b,) int32 (the
 sample's position in its split), target_yaw (b,) float32 (the parked heading in the ego frame);
-and bev_gt (b, X, Y) int32 (the frame's true BEV labels) when the samples were read with a BEV grid.
+and bev_gt (b, X, Y) int32 (the frame's true BEV labels) when the samples were read with a BEV grid,
+depth_gt (b, 4, h, w) float32 (the true depth in metres along each feature cell's ray, 0: none)
+when they were read with a depth downsample (reader.py).
 The iterator's `get_state()`/`set_state()` is what the trainer checkpoints, so a resumed run
 sees exactly the batches it would have seen.
 """
@@ -53,7 +55,17 @@ class DecodeSample(grain.transforms.Map):
         out = decoded_arrays(s, resize_images(imgs, self.cfg))
         if s.bev_gt_path:
             out["bev_gt"] = read_bev_gt(s.bev_gt_path, s.name)
+        if s.depth_gt_path:
+            out["depth_gt"] = read_depth_gt(s.depth_gt_path, s.name)[s.depth_gt_index]
         return out
+
+
+def read_depth_gt(path: str, name: str) -> np.ndarray:
+    """A depth_gt PNG (uint16 millimetres) -> flat float32 metres."""
+    mm = cv2.imread(path, cv2.IMREAD_UNCHANGED)
+    if mm is None or mm.ndim != 2 or mm.dtype != np.uint16:
+        raise DatasetError(f"{path}: cannot decode a single-channel 16-bit depth map (sample {name})")
+    return mm.ravel().astype(np.float32) / np.float32(1000.0)
 
 
 def read_bev_gt(path: str, name: str) -> np.ndarray:

@@ -6,6 +6,7 @@
     rgb_front/0000.png rgb_left/0000.png rgb_right/0000.png rgb_rear/0000.png ...
     measurements/0000.json      {"x","y","z","roll","yaw","pitch"}: the ego's world pose (degrees)
     bev_gt/0000.png, grid.json  (jparking's simulator only) the frame's true bird's-eye map
+    depth_gt/0000.png           (jparking's simulator only) the frame's true depth per pixel
 ```
 
 `scan_split` turns every (task, frame) into a `Sample` with its ground-truth waypoints in the
@@ -26,7 +27,12 @@ such tasks (`jparking.data.inspect` prints them).
 
 With a `bev_grid` (the model's BEV grid, for `model.bev_seg_head`), every sample also points at
 its frame's bev_gt/NNNN.png; a task without bev_gt/, with a grid.json of another grid, or with a
-map missing or of the wrong size is a task-level defect like the others.
+map missing or of the wrong size is a task-level defect like the others. Likewise with
+`depth_downsample` (the model's `bev_down_sample`, for `train.depth_weight`): every sample
+points at its frame's depth_gt/NNNN.png and carries `depth_gt_index`, the pixels of that map
+(flat indices, (4, h, w)) whose rays are the lift-splat frustum's: feature cell (i, j) of camera c
+looks along K_c⁻¹·(u_j, v_i, 1) in the network's input image (`geometry.feature_pixels`), which
+is the native pixel K_native·K_c⁻¹·(u_j, v_i, 1), rounded to the nearest.
 """
 
 from __future__ import annotations
@@ -74,6 +80,8 @@ class Sample:
     target_yaw: float = 0.0  # heading (rad) of the parked pose (last frame) in this frame's ego frame
     yaw_change_deg: float = 0.0  # the task's yaw change as the reference computes it (tokens.task_yaw_change)
     bev_gt_path: str = ""  # bev_gt/NNNN.png of this frame when read with a BEV grid, else ""
+    depth_gt_path: str = ""  # depth_gt/NNNN.png of this frame when read with depth_downsample, else ""
+    depth_gt_index: np.ndarray | None = None  # (4, h, w) int64 flat pixels of that map (module doc)
 
     @property
     def name(self) -> str:
@@ -101,10 +109,11 @@ def list_tasks(data_dir: str | Path, split: str) -> list[Path]:
     return tasks
 
 
-def scan_split(data_dir: str | Path, split: str, cfg: DataConfig,
-               bev_grid: BevGrid | None = None) -> tuple[list[Sample], list[Skip]]:
+def scan_split(data_dir: str | Path, split: str, cfg: DataConfig, bev_grid: BevGrid | None = None,
+               depth_downsample: int = 0) -> tuple[list[Sample], list[Skip]]:
     """Every sample of a split, ordered by scene, task and frame, and the skips with reasons.
-    With `bev_grid`, each sample also carries its frame's bev_gt map path (checked)."""
+    With `bev_grid`, each sample also carries its frame's bev_gt map path (checked); with
+    `depth_downsample` > 0 its depth_gt map path and pixels (module doc)."""
     samples: list[Sample] = []
     skips: list[Skip] = []
     tasks = list_tasks(data_dir, split)
@@ -112,7 +121,7 @@ def scan_split(data_dir: str | Path, split: str, cfg: DataConfig,
         raise DatasetError(f"{Path(data_dir) / split}: no task folders")
     for task in tasks:
         try:
-            got, frame_skips = read_task(task, cfg, bev_grid)
+            got, frame_skips = read_task(task, cfg, bev_grid, depth_downsample)
         except DatasetError as e:
             if cfg.on_bad_sample == "error":
                 raise
@@ -144,7 +153,8 @@ def reference_refusals(samples: list[Sample]) -> list[tuple[str, float]]:
     return [(t, c) for t, c in seen.items() if not tokens.reference_reads(c)]
 
 
-def read_task(task: Path, cfg: DataConfig, bev_grid: BevGrid | None = None) -> tuple[list[Sample], list[Skip]]:
+def read_task(task: Path, cfg: DataConfig, bev_grid: BevGrid | None = None,
+              depth_downsample: int = 0) -> tuple[list[Sample], list[Skip]]:
     """All samples of one task folder; raises DatasetError for a task-level defect."""
     cam_file = task / "camera_config_right_hand.json"
     if not cam_file.is_file():
@@ -163,6 +173,8 @@ def read_task(task: Path, cfg: DataConfig, bev_grid: BevGrid | None = None) -> t
             _check_png(Path(p), size)
         image_paths.append(paths)
     bev_paths = _bev_gt_paths(task, n, bev_grid) if bev_grid is not None else [""] * n
+    depth_paths, depth_index = (_depth_gt(task, n, cam_cfg, cfg.image_size, depth_downsample)
+                                if depth_downsample > 0 else ([""] * n, None))
     intrinsics, extrinsics, _ = geometry.camera_matrices(cam_cfg, cfg.image_size)
     intrinsics = intrinsics.astype(np.float32)
     extrinsics = extrinsics.astype(np.float32)
@@ -198,7 +210,8 @@ def read_task(task: Path, cfg: DataConfig, bev_grid: BevGrid | None = None) -> t
         samples.append(Sample(str(task), j, image_paths[j], points, num_valid, seq,
                               target.astype(np.float32), intrinsics, extrinsics,
                               target_yaw=float(np.arctan2(rel[1, 0], rel[0, 0])), yaw_change_deg=change,
-                              bev_gt_path=bev_paths[j]))
+                              bev_gt_path=bev_paths[j], depth_gt_path=depth_paths[j],
+                              depth_gt_index=depth_index))
     return samples, skips
 
 
@@ -270,6 +283,33 @@ def _bev_gt_paths(task: Path, n: int, grid: BevGrid) -> list[str]:
     for p in paths:
         _check_png(p, grid.shape, "the BEV grid")
     return [str(p) for p in paths]
+
+
+def _depth_gt(task: Path, n: int, cam_cfg: dict, image_hw: tuple[int, int],
+              downsample: int) -> tuple[list[str], np.ndarray]:
+    """depth_gt/0000.png ... of the n frames (checked: the four cameras' native size, stacked) and
+    the (4, h, w) flat pixels of a map that the feature cells look along (module doc)."""
+    ddir = task / "depth_gt"
+    if not ddir.is_dir():
+        raise DatasetError(f"{task}: no depth_gt/ folder, which train.depth_weight needs (the simulator "
+                           "writes it with sim.write_depth_gt: true)")
+    sizes = {(cam_cfg[c]["intrinsics"]["height"], cam_cfg[c]["intrinsics"]["width"]) for c in geometry.CAMERAS}
+    if len(sizes) != 1:
+        raise DatasetError(f"{task}: depth_gt needs the four cameras at one size; camera_config_right_hand.json "
+                           f"has {sorted(sizes)}")
+    (hn, wn), = sizes
+    k_native, _, _ = geometry.camera_matrices(cam_cfg)
+    k_input, _, _ = geometry.camera_matrices(cam_cfg, image_hw)
+    us, vs = geometry.feature_pixels(image_hw, downsample)
+    uv1 = np.stack(np.broadcast_arrays(us[None, :], vs[:, None], 1.0), -1)  # (h, w, 3)
+    pix = np.einsum("cij,hwj->chwi", k_native @ np.linalg.inv(k_input), uv1)
+    col = np.clip(np.round(pix[..., 0] / pix[..., 2]), 0, wn - 1).astype(np.int64)
+    row = np.clip(np.round(pix[..., 1] / pix[..., 2]), 0, hn - 1).astype(np.int64)
+    index = (np.arange(4)[:, None, None] * hn + row) * wn + col
+    paths = [ddir / f"{f:04d}.png" for f in range(n)]
+    for p in paths:
+        _check_png(p, (4 * hn, wn), "four stacked cameras of the camera config")
+    return [str(p) for p in paths], index
 
 
 def _check_png(path: Path, size_hw: tuple[int, int], expected_by: str = "the camera config") -> None:

@@ -27,18 +27,17 @@ import numpy as np
 from flax import linen as nn
 
 from jparking.config import ModelConfig
+from jparking.geometry import feature_pixels
 from jparking.models.camera_encoder import CameraEncoder
 
 
 def make_frustum(image_hw: tuple[int, int], downsample: int, d_bound: tuple[float, float, float]) -> np.ndarray:
     """(D, h, w, 3) frustum points (u·d, v·d, d) in pixels × metres, float32."""
-    h_img, w_img = image_hw
-    fh, fw = h_img // downsample, w_img // downsample
     lo, hi, step = d_bound
     num_d = int(round((hi - lo) / step))
     ds = (lo + step * np.arange(num_d, dtype=np.float64)).reshape(-1, 1, 1)
-    us = np.linspace(0, w_img - 1, fw).reshape(1, 1, -1)
-    vs = np.linspace(0, h_img - 1, fh).reshape(1, -1, 1)
+    us, vs = feature_pixels(image_hw, downsample)
+    us, vs = us.reshape(1, 1, -1), vs.reshape(1, -1, 1)
     ds, vs, us = np.broadcast_arrays(ds, vs, us)
     return np.stack([us * ds, vs * ds, ds], axis=-1).astype(np.float32)
 
@@ -73,7 +72,8 @@ def splat(features_pc: jax.Array, ids_p: jax.Array, inside_p: jax.Array, num_cel
 
 
 class LiftSplatShoot(nn.Module):
-    """(B, N, H, W, 3) images + K (B, N, 3, 3) + veh2cam (B, N, 4, 4) → BEV (B, X, Y, Z·C)."""
+    """(B, N, H, W, 3) images + K (B, N, 3, 3) + veh2cam (B, N, 4, 4) → (BEV (B, X, Y, Z·C), depth
+    logits (B, N, h, w, D) with `use_depth_distribution`, else None)."""
 
     model: ModelConfig
     image_hw: tuple[int, int]
@@ -81,7 +81,7 @@ class LiftSplatShoot(nn.Module):
 
     @nn.compact
     def __call__(self, images_bnhw3: jax.Array, intrinsics: jax.Array, extrinsics: jax.Array,
-                 train: bool) -> jax.Array:
+                 train: bool) -> tuple[jax.Array, jax.Array | None]:
         m = self.model
         dt = jnp.bfloat16 if m.dtype == "bfloat16" else jnp.float32
         b, n, h, w, _ = images_bnhw3.shape
@@ -102,7 +102,8 @@ class LiftSplatShoot(nn.Module):
         if depth is None:
             vals = jnp.broadcast_to(feat_bnhwc[:, :, None], (b, n, d, fh, fw, c))
         else:
-            prob = jax.nn.softmax(depth.astype(jnp.float32), axis=-1).reshape(b, n, fh, fw, d)
+            depth = depth.reshape(b, n, fh, fw, d)
+            prob = jax.nn.softmax(depth.astype(jnp.float32), axis=-1)
             vals = jnp.einsum("bnhwd,bnhwc->bndhwc", prob.astype(feat.dtype), feat_bnhwc)
         bev = splat(vals.reshape(-1, c), ids.reshape(-1), inside.reshape(-1), b * nx * ny * nz)
-        return bev.reshape(b, nx, ny, nz * c).astype(dt)
+        return bev.reshape(b, nx, ny, nz * c).astype(dt), depth

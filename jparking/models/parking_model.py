@@ -24,7 +24,9 @@ extrinsics (B, N, 4, 4) veh2cam; target (B, 2) ego metres; tokens (B, seq_len) i
 Output: {'logits': (B, seq_len − 1, V)} for the transformer decoder (input tokens[:, :-1]), or
 {'points': (B, P, 2)} for the GRU decoder; with `model.bev_seg_head` also 'bev_logits'
 (B, X, Y, 3) float32, the per-cell scores of free, occupied, target slot (train and eval mode);
-with `model.heading_head` 'heading' (B, 2) float32, the predicted (cos, sin) of the parked heading.
+with `model.heading_head` 'heading' (B, 2) float32, the predicted (cos, sin) of the parked heading;
+with `model.use_depth_distribution` 'depth_logits' (B, N, h, w, D), the lift's per-cell scores
+of the depth bins (what `train.depth_weight` supervises).
 
 Parameter tree: top-level names are the reference's (`lss_bev_model`, `image_res_encoder`,
 `target_res_encoder`, `bev_query`, `trajectory_decoder`; `bev_concat` for concat fusion;
@@ -146,9 +148,10 @@ class ParkingModel(nn.Module):
         return self.encode_with_bev(images, intrinsics, extrinsics, target, train)[0]
 
     def encode_with_bev(self, images, intrinsics, extrinsics, target, train: bool = False):
-        """(fused BEV map, camera BEV map (B, X, Y, Z·C)) of `encode`."""
+        """(fused BEV map, camera BEV map (B, X, Y, Z·C), depth logits (B, N, h, w, D) or None) of
+        `encode`."""
         m = self.cfg.model
-        bev = self.lss_bev_model(normalise_images(images, self.cfg.data), intrinsics, extrinsics, train)
+        bev, depth = self.lss_bev_model(normalise_images(images, self.cfg.data), intrinsics, extrinsics, train)
         noise = self.make_rng("noise") if (train and m.add_noise_to_target) else None
         heat = target_heatmap(target, m, noise)
         cam_feat = self.image_res_encoder(bev, train)
@@ -159,15 +162,17 @@ class ParkingModel(nn.Module):
             fused = self.bev_concat(tgt_feat, cam_feat, train)
         else:
             fused = fuse_plus(tgt_feat, cam_feat)
-        return fused, bev
+        return fused, bev, depth
 
     def memory(self, fused_bxyc: jax.Array) -> jax.Array:
         return memory_from_fused(fused_bxyc, self.cfg.model.memory_layout)
 
     def __call__(self, batch: dict[str, jax.Array], train: bool = False) -> dict[str, jax.Array]:
-        fused, bev = self.encode_with_bev(batch["images"], batch["intrinsics"], batch["extrinsics"],
-                                          model_target(self.cfg, batch), train)
+        fused, bev, depth = self.encode_with_bev(batch["images"], batch["intrinsics"], batch["extrinsics"],
+                                                 model_target(self.cfg, batch), train)
         extra = {"bev_logits": self.bev_seg_head(bev, train)} if self.cfg.model.bev_seg_head else {}
+        if depth is not None:
+            extra["depth_logits"] = depth
         if self.cfg.model.heading_head:
             extra["heading"] = self.heading_head(fused)
         if self.cfg.model.decoder_method == "gru":

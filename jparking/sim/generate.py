@@ -13,6 +13,10 @@ DIR/train/scene_<A|B|C>/task_<NNNN>_<left|right>/      DIR/val/...
     scene.json                 {"scene": Scene.to_dict(), "start": [x, y, yaw], ...}
     bev_gt/0000.png ...        the frame's true bird's-eye map: 0 free, 1 occupied, 2 target slot
     bev_gt/grid.json           its grid (the model's BEV grid) and labels (jparking's: bev_map.py)
+    depth_gt/0000.png ...      the frame's true depth per pixel: uint16 millimetres along each
+                               camera's optical axis (0: sky), the four cameras stacked top to
+                               bottom (front, left, right, rear) at the render size
+    depth_gt/info.json         that layout
 ```
 One task is one reverse-in maneuver of the expert in its own procedurally generated lot: a
 random start in the aisle, the expert's path, frames every `expert_speed / record_hz` metres of
@@ -197,6 +201,9 @@ def write_task_folder(folder: Path, stem: str, scene, start, man, frames: np.nda
         bev_grid = bev_grid or BevGrid.from_model(ModelConfig())
         (tmp / "bev_gt").mkdir()
         _write_json(tmp / "bev_gt" / "grid.json", {**bev_grid.to_dict(), "labels": LABELS})
+    if sim_cfg.write_depth_gt:
+        (tmp / "depth_gt").mkdir()
+        _write_json(tmp / "depth_gt" / "info.json", DEPTH_INFO)
     for f, pose in enumerate(frames):
         imgs = renderer.render(pose)
         for folder, img in zip(geometry.CAMERA_FOLDERS, imgs):
@@ -208,6 +215,8 @@ def write_task_folder(folder: Path, stem: str, scene, start, man, frames: np.nda
                      "yaw": _stored_yaw(pose), "pitch": 0.0})
         if sim_cfg.write_bev_gt:
             _write_png(tmp / "bev_gt" / f"{f:04d}.png", bev_ground_truth(scene, pose, bev_grid))
+        if sim_cfg.write_depth_gt:
+            _write_png(tmp / "depth_gt" / f"{f:04d}.png", depth_png(renderer.depth(pose)))
     goal = frames[-1]
     _write_json(tmp / "parking_goal" / "0001.json",
                 {"x": float(goal[0]), "y": float(goal[1]), "z": 0.0, "yaw": float(math.degrees(goal[2]))})
@@ -225,6 +234,17 @@ def write_task_folder(folder: Path, stem: str, scene, start, man, frames: np.nda
         shutil.rmtree(final)
     os.replace(tmp, final)
     return final
+
+
+DEPTH_INFO = {"unit": "mm", "axis": "along each camera's optical axis", "none": 0,
+              "layout": "the cameras stacked top to bottom: " + ", ".join(geometry.CAMERA_FOLDERS)}
+
+
+def depth_png(depth_nhw: np.ndarray) -> np.ndarray:
+    """(4, H, W) depths in metres (0: none) -> the (4·H, W) uint16 millimetres of depth_gt/NNNN.png
+    (beyond 65.535 m: 65535)."""
+    mm = np.clip(np.round(depth_nhw.astype(np.float64) * 1000.0), 0, np.iinfo(np.uint16).max)
+    return mm.astype(np.uint16).reshape(-1, depth_nhw.shape[-1])
 
 
 def _write_json(path: Path, obj) -> None:

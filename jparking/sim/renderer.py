@@ -27,7 +27,12 @@ How a frame is made, per camera (front, left, right, rear):
    nearest. Boxes always hide the ground and ceiling behind them (a ray meets a box before it
    could cross either plane), so painting them over the textured planes is exact too.
 
-`Renderer(scene, camera_config).render((x, y, yaw))` returns (4, H, W, 3) uint8 RGB.
+`Renderer(scene, camera_config).render((x, y, yaw))` returns (4, H, W, 3) uint8 RGB, and
+`.depth((x, y, yaw))` the (4, H, W) depth of what each of those pixels shows: the faces are
+filled as in `render`, in the same order, with their index instead of their colour, and each
+pixel's depth is where its ray meets the plane of the face it shows (or the ground or
+ceiling plane; 0 for the sky). Depth is the distance along the camera's optical axis, the d of
+the lift-splat's frustum.
 """
 
 from __future__ import annotations
@@ -115,6 +120,14 @@ class Renderer:
                     group_of[m] = len(groups)
                     idx = np.flatnonzero(m)
                     groups.append((p, lv, idx, hit.reshape(-1, 2)[idx].astype(np.float32)))
+        # depth along the optical axis of each pixel's nearest plane hit (d_opt has z = 1, so the
+        # ray parameter t is that depth); 0 where the ray meets neither plane
+        plane_depth = np.full((H, W), np.inf)
+        for name, z, _, _ in self.planes:
+            sel = dz < -1e-6 if name == "ground" else dz > 1e-6
+            t = (z - o_ego[2]) / np.where(sel, dz, 1.0)
+            plane_depth = np.where(sel & (t > 0), np.minimum(plane_depth, t), plane_depth)
+        plane_depth[~np.isfinite(plane_depth)] = 0.0
         static = np.flatnonzero(group_of.ravel() < 0)
         # packed buffer layout: each group padded to whole rows of ROW pixels
         rows = 0
@@ -135,7 +148,9 @@ class Renderer:
         if static.size:
             buf.reshape(-1, 3)[rows * ROW: rows * ROW + static.size] = self._sky(d_ego.reshape(-1, 3)[static])
         unpack = np.stack([pos % ROW, pos // ROW], -1).reshape(H, W, 2).astype(np.int16)
-        return {"entries": entries, "buf": buf, "unpack": unpack}
+        axis = self.cam2veh[i][:3, :3] @ geometry.EGO_TO_OPTICAL[:3, :3].T @ (0.0, 0.0, 1.0)  # optical axis, ego
+        return {"entries": entries, "buf": buf, "unpack": unpack, "rays": d_ego.reshape(-1, 3), "axis": axis,
+                "plane_depth": plane_depth.astype(np.float32)}
 
     def _sky(self, dirs: np.ndarray) -> np.ndarray:
         """Colours of rays that meet neither plane: a sky gradient outdoors, dark indoors."""
@@ -167,6 +182,7 @@ class Renderer:
         self.box_zrange = np.stack([verts[:, 0, 2], verts[:, 4, 2]], -1) if n else np.zeros((0, 2))
         self.face_colors = self._shade(boxes, nrm)
         self.face_color_lists = [[tuple(int(c) for c in col) for col in box] for box in self.face_colors]
+        self.face_id_lists = [[6 * j + f + 1 for f in range(6)] for j in range(n)]  # depth(): 0 is no face
 
         # objects: a group's boxes, or a box alone; their footprints are disjoint (scene.py)
         groups: dict[int, list[int]] = {}
@@ -229,12 +245,7 @@ class Renderer:
         ego = geometry.pose_to_matrix(x, y, 0.0, 0.0, yaw, 0.0)
         c, s = math.cos(yaw), math.sin(yaw)
         x0, _, y0, _ = self.scene.bounds
-        # objects near enough to be drawn (buildings always) and their boxes
-        d = np.linalg.norm(self.obj_xy - (x, y), axis=1) - self.obj_radius
-        near = (d < CULL_RANGE) | self.obj_far
-        box_sel = np.flatnonzero(near[self.obj_of_box]) if self.obj_of_box.size else np.zeros(0, np.int64)
-        pos = np.full(self.obj_of_box.size, -1, np.int64)
-        pos[box_sel] = np.arange(box_sel.size)
+        box_sel, pos = self._near_boxes(x, y)
         for i, cam in enumerate(self.cams):
             buf = cam["buf"]
             for p, lv, r0, r1, coords in cam["entries"]:
@@ -246,13 +257,55 @@ class Renderer:
                           borderMode=cv2.BORDER_CONSTANT, borderValue=self.far_color)
             img = cv2.remap(buf, cam["unpack"], None, cv2.INTER_NEAREST)
             if box_sel.size:
-                self._draw_boxes(i, ego, box_sel, pos, img)
+                self._draw_boxes(i, ego, box_sel, pos, img, self.face_color_lists)
             out[i] = img
         return out
 
-    def _draw_boxes(self, i: int, ego: np.ndarray, box_sel: np.ndarray, pos: np.ndarray, img: np.ndarray):
+    def _near_boxes(self, x: float, y: float) -> tuple[np.ndarray, np.ndarray]:
+        """The boxes of objects near enough to (x, y) to be drawn (buildings always), and the map
+        from a box to its row among them (-1: not drawn)."""
+        d = np.linalg.norm(self.obj_xy - (x, y), axis=1) - self.obj_radius
+        near = (d < CULL_RANGE) | self.obj_far
+        box_sel = np.flatnonzero(near[self.obj_of_box]) if self.obj_of_box.size else np.zeros(0, np.int64)
+        pos = np.full(self.obj_of_box.size, -1, np.int64)
+        pos[box_sel] = np.arange(box_sel.size)
+        return box_sel, pos
+
+    def depth(self, ego_xyyaw) -> np.ndarray:
+        """(4, H, W) float32 depth (m along each camera's optical axis) of the surface each pixel of
+        `render(ego_xyyaw)` shows; 0 where it shows the sky."""
+        x, y, yaw = (float(v) for v in ego_xyyaw)
+        out = np.empty((4, self.H, self.W), np.float32)
+        ego = geometry.pose_to_matrix(x, y, 0.0, 0.0, yaw, 0.0)
+        box_sel, pos = self._near_boxes(x, y)
+        for i, cam in enumerate(self.cams):
+            depth = cam["plane_depth"].copy()
+            if box_sel.size:
+                ids = np.zeros((self.H, self.W), np.int32)
+                self._draw_boxes(i, ego, box_sel, pos, ids, self.face_id_lists)
+                hit = np.flatnonzero(ids.ravel())
+                if hit.size:
+                    box, face = np.divmod(ids.ravel()[hit] - 1, 6)
+                    cam_w = ego @ self.cam2veh[i]
+                    rays = cam["rays"][hit] @ ego[:3, :3].T  # world directions, optical z = 1
+                    nrm = self.face_normals[box, face]
+                    along = np.einsum("pd,pd->p", nrm, rays)
+                    reach = np.einsum("pd,pd->p", nrm, self.face_centres[box, face] - cam_w[:3, 3])
+                    t = reach / np.where(np.abs(along) > 1e-9, along, 1e-9)
+                    # a pixel on a face's outline may look just past it: keep t within the
+                    # box's own depth range, and never behind the ground its ray meets
+                    zs = (self.box_verts[box] - cam_w[:3, 3]) @ (ego[:3, :3] @ cam["axis"])  # (p, 8)
+                    t = np.clip(t, np.maximum(zs.min(1), NEAR), zs.max(1))
+                    behind = depth.ravel()[hit]
+                    depth.ravel()[hit] = np.where(behind > 0, np.minimum(t, behind), t)
+            out[i] = depth
+        return out
+
+    def _draw_boxes(self, i: int, ego: np.ndarray, box_sel: np.ndarray, pos: np.ndarray, img: np.ndarray,
+                    colors: list):
         """Paint boxes `box_sel` into camera i's image, farthest object first, in an order that
-        is exact for objects with disjoint footprints; `pos` maps a box to its row in box_sel."""
+        is exact for objects with disjoint footprints, each face with its value in `colors`
+        (per box, per face); `pos` maps a box to its row in box_sel."""
         cam_w = ego @ self.cam2veh[i]
         w2o = geometry.EGO_TO_OPTICAL @ np.linalg.inv(cam_w)  # world -> optical
         rot, tr = w2o[:3, :3], w2o[:3, 3]
@@ -277,7 +330,6 @@ class Renderer:
         vis_obj = np.unique(self.obj_of_box[box_sel[vis]])
         order = _depth_order(self.obj_foot[vis_obj], self.sep[np.ix_(vis_obj, vis_obj)], cam_xyz[:2])
         stacks = self.stack_order[i]
-        colors = self.face_color_lists
         front_l = front.tolist()
         vis_l = vis.tolist()
         straddle_l = straddle.tolist()

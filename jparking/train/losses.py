@@ -15,6 +15,12 @@ the frame's bev_gt labels, a weighted mean over all cells of the batch with the 
 `train.bev_seg_class_weights[label]` of each cell (PyTorch `CrossEntropyLoss(weight=...)`);
 the objective is token (or GRU) loss + `train.bev_seg_weight` × that.
 
+Depth loss (`train.depth_weight` > 0, with `model.use_depth_distribution`): for every camera
+feature cell whose ray meets a surface at true depth d (batch `depth_gt`, metres; 0: none) with
+k = round((d − d_min) / d_step) a bin of `model.d_bound` (0 ≤ k < D), the cross-entropy of the
+lift's D depth logits against k, averaged over those cells of the batch; the objective adds
+`train.depth_weight` × that. Cells beyond the last bin or seeing the sky are not scored.
+
 Heading loss (`model.heading_head`): ‖h − (cos ψ, sin ψ)‖² of the head's output h and the
 parked heading ψ in the ego frame (`target_yaw`), averaged over the batch; the objective adds
 `train.heading_weight` × that.
@@ -90,15 +96,40 @@ def heading_per_sample(out: dict, batch: dict) -> tuple[jax.Array, jax.Array]:
     return se, jnp.degrees(jnp.abs(jnp.arctan2(jnp.sin(diff), jnp.cos(diff))))
 
 
+def depth_bins_of(cfg: Config, depth_m: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """(bin index k, whether it is scored) of true depths (metres, 0: none) on `model.d_bound`."""
+    lo, _, step = cfg.model.d_bound
+    k = jnp.round((depth_m - lo) / step).astype(jnp.int32)
+    scored = (depth_m > 0) & (k >= 0) & (k < cfg.model.depth_bins)
+    return jnp.clip(k, 0, cfg.model.depth_bins - 1), scored
+
+
+def depth_per_sample(cfg: Config, out: dict, batch: dict) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """(cross-entropy sum (B,), scored cells (B,), cells whose most likely bin is within one of
+    the true one (B,)) of the depth logits against `depth_gt`."""
+    k, scored = depth_bins_of(cfg, batch["depth_gt"].astype(jnp.float32))
+    logits = out["depth_logits"].astype(jnp.float32)
+    ce = optax.softmax_cross_entropy_with_integer_labels(logits, k)
+    w = scored.astype(jnp.float32)
+    near = (jnp.abs(jnp.argmax(logits, axis=-1) - k) <= 1).astype(jnp.float32)
+    axes = tuple(range(1, k.ndim))
+    return jnp.sum(ce * w, axis=axes), jnp.sum(w, axis=axes), jnp.sum(near * w, axis=axes)
+
+
 def loss_terms(cfg: Config, out: dict, batch: dict) -> dict[str, jax.Array]:
     """{'loss': the training objective, and with the BEV head 'bev_seg_loss' (unweighted by
-    bev_seg_weight), with the heading head 'heading_loss' (unweighted by heading_weight)}."""
+    bev_seg_weight), with the depth loss 'depth_loss' (unweighted by depth_weight), with the
+    heading head 'heading_loss' (unweighted by heading_weight)}."""
     total, weight = per_sample_loss(cfg, out, batch, cfg.train.token_label_sigma, cfg.train.token_label_mix)
     terms = {"loss": jnp.sum(total) / jnp.maximum(jnp.sum(weight), 1.0)}
     if cfg.model.bev_seg_head:
         seg_total, seg_weight = bev_seg_per_sample(cfg, out, batch)
         terms["bev_seg_loss"] = jnp.sum(seg_total) / jnp.maximum(jnp.sum(seg_weight), 1e-9)
         terms["loss"] = terms["loss"] + cfg.train.bev_seg_weight * terms["bev_seg_loss"]
+    if cfg.train.depth_weight > 0:
+        depth_total, depth_count, _ = depth_per_sample(cfg, out, batch)
+        terms["depth_loss"] = jnp.sum(depth_total) / jnp.maximum(jnp.sum(depth_count), 1.0)
+        terms["loss"] = terms["loss"] + cfg.train.depth_weight * terms["depth_loss"]
     if cfg.model.heading_head:
         terms["heading_loss"] = jnp.mean(heading_per_sample(out, batch)[0])
         terms["loss"] = terms["loss"] + cfg.train.heading_weight * terms["heading_loss"]

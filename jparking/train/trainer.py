@@ -29,6 +29,7 @@ from jparking.data.pipeline import eval_batches, make_iterator, make_spec
 from jparking.data.reader import scan_split
 from jparking.errors import UserError
 from jparking.eval.bev_seg import plot_bev_seg
+from jparking.eval.depth_plot import plot_depth
 from jparking.eval.open_loop import greedy_open_loop
 from jparking.eval.metrics import BEV_CLASSES, bev_confusion, bev_seg_metrics, mean_metrics, open_loop_metrics
 from jparking.hostmem import release_free_memory
@@ -115,6 +116,10 @@ def make_eval_step(cfg: Config, model: ParkingModel):
         if cfg.model.bev_seg_head:
             res["bev_seg_sum"], res["bev_seg_weight"] = losses.bev_seg_per_sample(cfg, out, batch)
             res["bev_pred"] = jnp.argmax(out["bev_logits"], axis=-1).astype(jnp.int8)
+        if cfg.train.depth_weight > 0:
+            res["depth_sum"], res["depth_cells"], res["depth_near"] = losses.depth_per_sample(cfg, out, batch)
+            lo, _, step = cfg.model.d_bound
+            res["depth_pred"] = lo + step * jnp.argmax(out["depth_logits"], axis=-1).astype(jnp.float32)
         if cfg.model.heading_head:
             res["heading_se"], res["heading_err_deg"] = losses.heading_per_sample(out, batch)
         return res
@@ -269,10 +274,11 @@ def train_and_evaluate(cfg: Config, workdir: str | Path, data_dir: str | None = 
     ddir = _data_dir(cfg, workdir, data_dir)
     ensure_dataset(cfg, ddir, watchdog, progress)
     bev_grid = BevGrid.from_model(cfg.model) if cfg.model.bev_seg_head else None  # read bev_gt maps
-    train_samples, train_skips = scan_split(ddir, cfg.data.train_split, cfg.data, bev_grid)
+    depth_ds = cfg.model.bev_down_sample if cfg.train.depth_weight > 0 else 0  # read depth_gt maps
+    train_samples, train_skips = scan_split(ddir, cfg.data.train_split, cfg.data, bev_grid, depth_ds)
     val_split = cfg.data.val_split
-    val_samples, val_skips = (scan_split(ddir, val_split, cfg.data, bev_grid) if (ddir / val_split).is_dir()
-                              else ([], []))
+    val_samples, val_skips = (scan_split(ddir, val_split, cfg.data, bev_grid, depth_ds)
+                              if (ddir / val_split).is_dir() else ([], []))
     if main:
         log.info("data %s: %d train samples (%d skipped), %d val samples (%d skipped)", ddir,
                  len(train_samples), len(train_skips), len(val_samples), len(val_skips))
@@ -348,7 +354,8 @@ def train_and_evaluate(cfg: Config, workdir: str | Path, data_dir: str | None = 
         watchdog.progress(f"{'best' if val_loss is not None else 'latest'} checkpoint {step} started")
 
     # ------------------------------------------------------------------ validation
-    # Validation samples drawn in bev_seg.png (spread over the split), with the BEV head.
+    # Validation samples drawn in bev_seg.png / depth.png (spread over the split), with the BEV
+    # head / the depth loss.
     pictured = set(np.linspace(0, len(val_samples) - 1, min(4, len(val_samples))).astype(int).tolist())
 
     def validate(variables) -> dict:
@@ -357,10 +364,12 @@ def train_and_evaluate(cfg: Config, workdir: str | Path, data_dir: str | None = 
         test_delay()
         sum_keys = ("loss_sum", "weight") + (("bev_seg_sum", "bev_seg_weight") if cfg.model.bev_seg_head else ())
         sum_keys += ("heading_se", "heading_err_deg") if cfg.model.heading_head else ()
+        sum_keys += ("depth_sum", "depth_cells", "depth_near") if cfg.train.depth_weight > 0 else ()
         sums = dict.fromkeys(sum_keys, 0.0)
         per = {"l2": [], "hausdorff": [], "fourier": []}
         confusion = np.zeros((len(BEV_CLASSES),) * 2, np.int64)
         shown = []  # (index, true map, predicted map)
+        shown_depth = []  # (index, true depths, predicted depths)
         for start, batch in zip(range(0, len(val_samples), cfg.train.batch_size),
                                 eval_batches(val_samples, cfg.data, cfg.train.batch_size)):
             mask = batch.pop("mask")
@@ -374,11 +383,22 @@ def train_and_evaluate(cfg: Config, workdir: str | Path, data_dir: str | None = 
                 confusion += bev_confusion(got["bev_pred"][mask], batch["bev_gt"][mask])
                 shown += [(start + r, batch["bev_gt"][r], got["bev_pred"][r]) for r in range(int(mask.sum()))
                           if start + r in pictured]
+            if cfg.train.depth_weight > 0:
+                shown_depth += [(start + r, batch["depth_gt"][r], got["depth_pred"][r])
+                                for r in range(int(mask.sum())) if start + r in pictured]
             watchdog.progress("a validation batch")
         out = {"loss": sums["loss_sum"] / max(sums["weight"], 1.0)}
         if cfg.model.heading_head:
             out["heading_loss"] = sums["heading_se"] / len(val_samples)
             out["heading_error_deg"] = sums["heading_err_deg"] / len(val_samples)
+        if cfg.train.depth_weight > 0:
+            out["depth_loss"] = sums["depth_sum"] / max(sums["depth_cells"], 1.0)
+            out["depth_within_1bin"] = sums["depth_near"] / max(sums["depth_cells"], 1.0)
+            if main:
+                lo, hi, step = cfg.model.d_bound
+                plot_depth([t for _, t, _ in shown_depth], [p for _, _, p in shown_depth], hi - step / 2,
+                           workdir / "depth.png", titles=[val_samples[i].name.split("/")[-1] for i, _, _ in shown_depth],
+                           d_min=lo - step / 2)
         if cfg.model.bev_seg_head:
             out["bev_seg_loss"] = sums["bev_seg_sum"] / max(sums["bev_seg_weight"], 1e-9)
             out.update(bev_seg_metrics(confusion))
@@ -455,7 +475,7 @@ def train_and_evaluate(cfg: Config, workdir: str | Path, data_dir: str | None = 
                     t0, seen = now, 0
                     last = {"loss": loss, "grad_norm": gnorm, "samples_per_s": rate,
                             "epoch": step / spec.steps_per_epoch}
-                    for k in ("bev_seg_loss", "heading_loss"):
+                    for k in ("bev_seg_loss", "depth_loss", "heading_loss"):
                         if k in metrics:
                             last[k] = float(metrics[k])
                     writer.write(step, "train", last)

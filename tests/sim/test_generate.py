@@ -1,6 +1,8 @@
 """The dataset writer: layout, determinism, the reader's view of it, CLI errors."""
 
 import json
+import re
+import shutil
 import subprocess
 import sys
 
@@ -185,3 +187,86 @@ def test_shards_write_the_bytes_of_one_run_and_the_check_finds_what_is_missing(t
     assert check_dataset(many, **args) == []
     # another seed's dataset is not this one
     assert all("another --seed" in p for p in check_dataset(many, 3, 2, 6, ("B", "C")))
+
+
+def _outside_and_inside(box, pts_w):
+    """(distance outside the box, depth inside it) of world points (N, 3): both near 0 on a face."""
+    c, s = np.cos(box.yaw), np.sin(box.yaw)
+    d = pts_w[:, :2] - box.center
+    local = np.stack([np.abs(c * d[:, 0] + s * d[:, 1]) - box.length / 2,
+                      np.abs(-s * d[:, 0] + c * d[:, 1]) - box.width / 2,
+                      np.abs(pts_w[:, 2] - (box.z0 + box.height / 2)) - box.height / 2], -1)
+    return np.linalg.norm(np.maximum(local, 0), axis=-1), np.maximum(-local.max(-1), 0)
+
+
+def test_depth_maps_put_each_feature_ray_on_what_it_sees(tiny_dataset):
+    """The reader's depth of each camera feature cell, taken along the lift-splat's own ray (the
+    sample's K and veh2cam, the frustum's pixels), lands on the ground or on a face of one of the
+    lot's boxes (but on an object's outline), or a garage's ceiling; the cells without one look
+    above the horizon."""
+    from jparking.config import DataConfig
+    from jparking.data.pipeline import DecodeSample
+    from jparking.data.reader import scan_split
+
+    out, _ = tiny_dataset
+    cfg = DataConfig(image_size=(32, 64))
+    samples, skips = scan_split(out, "train", cfg, depth_downsample=8)
+    assert skips == [] and samples
+    us, vs = geometry.feature_pixels(cfg.image_size, 8)
+    uv1 = np.stack(np.broadcast_arrays(us[None, :], vs[:, None], 1.0), -1)  # (4, 8, 3)
+    kinds = {"ground": 0, "box": 0, "sky": 0, "neither": 0}
+    for s in samples[::9]:
+        task = s.task_dir
+        png = cv2.imread(f"{task}/depth_gt/{s.frame:04d}.png", cv2.IMREAD_UNCHANGED)
+        assert png.shape == (4 * TINY_SIM.render_size[1], TINY_SIM.render_size[0]) and png.dtype == np.uint16
+        depth = DecodeSample(cfg).map(s)["depth_gt"]
+        assert depth.shape == (4, 4, 8) and depth.dtype == np.float32
+        scene = Scene.from_dict(json.loads(open(f"{task}/scene.json").read())["scene"])
+        pose = json.loads(open(f"{task}/measurements/{s.frame:04d}.json").read())
+        ego = geometry.pose_dict_to_matrix(pose)
+        for c in range(4):
+            cam2veh = np.linalg.inv(s.extrinsics[c])
+            rays = uv1 @ np.linalg.inv(s.intrinsics[c]).T  # optical, z = 1
+            pts_ego = (rays * depth[c][..., None]) @ cam2veh[:3, :3].T + cam2veh[:3, 3]
+            pts_w = pts_ego.reshape(-1, 3) @ ego[:3, :3].T + ego[:3, 3]
+            seen = depth[c].ravel() > 0
+            # a ray through an input pixel and its nearest native pixel differ by up to half a
+            # native pixel (0.5° here): 2 cm per metre of range, more on a face seen edge-on
+            tol = 0.05 + 0.02 * depth[c].ravel()
+            on_ground = np.abs(pts_w[:, 2]) < tol  # or on a garage's ceiling
+            if scene.kind == "underground":
+                on_ground |= np.abs(pts_w[:, 2] - scene.ceiling_height) < tol
+            on_box = np.zeros_like(seen)
+            for box in scene.obstacles:
+                outside, inside = _outside_and_inside(box, pts_w)
+                on_box |= (outside < 2 * tol) & (inside < 2 * tol)
+            kinds["neither"] += int((seen & ~on_ground & ~on_box).sum())
+            dirs = (rays @ cam2veh[:3, :3].T).reshape(-1, 3)
+            elevation = np.degrees(np.arcsin(dirs[:, 2] / np.linalg.norm(dirs, axis=-1)))
+            assert (elevation[~seen] > -1.0).all(), (task, s.frame, c)  # the sky, to within a pixel
+            kinds["ground"] += int((seen & on_ground).sum())
+            kinds["box"] += int((seen & on_box & ~on_ground).sum())
+            kinds["sky"] += int((~seen).sum())
+    assert min(kinds["ground"], kinds["box"], kinds["sky"]) > 20, kinds
+    # a cell on an object's outline may take the depth of the pixel beside its ray
+    assert kinds["neither"] <= 0.02 * (kinds["ground"] + kinds["box"]), kinds
+
+
+@pytest.mark.parametrize("case", ["no_folder", "wrong_size"])
+def test_bad_depth_maps_are_named(tiny_dataset, tmp_path, case):
+    from jparking.config import DataConfig
+    from jparking.data.reader import DatasetError, scan_split
+
+    out, _ = tiny_dataset
+    shutil.copytree(out / "train", tmp_path / "train")
+    task = sorted((tmp_path / "train").glob("*/*"))[0]
+    if case == "no_folder":
+        shutil.rmtree(task / "depth_gt")
+        reason = "no depth_gt/ folder, which train.depth_weight needs"
+    else:
+        cv2.imwrite(str(task / "depth_gt" / "0002.png"), np.zeros((54, 96), np.uint16))
+        reason = "depth_gt/0002.png is 96×54, four stacked cameras of the camera config says 96×216"
+    samples, skips = scan_split(tmp_path, "train", DataConfig(), depth_downsample=8)
+    assert [(k.task, k.frame) for k in skips] == [(str(task), None)] and reason in skips[0].reason, skips
+    with pytest.raises(DatasetError, match=re.escape(reason)):
+        scan_split(tmp_path, "train", DataConfig(on_bad_sample="error"), depth_downsample=8)

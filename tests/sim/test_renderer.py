@@ -133,3 +133,47 @@ def test_a_lots_textures_are_made_once_and_shared_unchanged():
     fresh.mark_ground(pose[:2] + np.array([0.0, -4.0]), 1.0)
     assert np.array_equal(Renderer(scene, None, render_size=(160, 90)).render(pose), image)
     assert not first.planes[0][2][0].flags.writeable
+
+
+def _optical_depth(cam_cfg, cam_index, ego_xyyaw, point_w):
+    """Depth (m along the optical axis) of a world point in camera `cam_index` by geometry's veh2cam."""
+    _, v2c, _ = geometry.camera_matrices(cam_cfg)
+    p_ego = np.append(geometry.se2_to_ego(np.asarray(ego_xyyaw), np.asarray(point_w[:2])), point_w[2])
+    return (v2c[cam_index] @ np.append(p_ego, 1.0))[2]
+
+
+def test_depth_is_the_ground_and_the_box_face_each_pixel_shows():
+    scene = _empty_scene()
+    ego = np.array([1.0, -0.5, 0.3])
+    c, s = np.cos(ego[2]), np.sin(ego[2])
+    to_world = lambda ex, ey, z: np.array([ego[0] + c * ex - s * ey, ego[1] + s * ex + c * ey, z])
+    size = (480, 270)
+    cfg = geometry.REFERENCE_CAMERA_CONFIG
+    # a box ahead of the ego, turned with it: its rear face is the plane ego x = 6.7
+    box = Box(tuple(to_world(7.0, 0.0, 0.0)[:2]), ego[2], 0.6, 1.6, 1.2, 0.0, (0.9, 0.05, 0.05), "obstacle")
+    r = Renderer(dataclasses.replace(scene, obstacles=[box]), render_size=size)
+    depth = r.depth(ego)
+    assert depth.shape == (4, size[1], size[0]) and depth.dtype == np.float32
+    # a ground point in front of each camera, and a point on the box's face
+    for cam, (ex, ey) in {1: (2.0, 3.2), 2: (2.2, -3.0), 3: (-4.0, -0.4), 0: (4.5, 1.5)}.items():
+        pw = to_world(ex, ey, 0.0)
+        u, v = np.round(_project(cfg, cam, ego, pw, size)).astype(int)
+        # the pixel's own ray meets the ground a little off pw: compare within a pixel's footprint
+        assert depth[cam, v, u] == pytest.approx(_optical_depth(cfg, cam, ego, pw), rel=0.02), cam
+    face = to_world(6.7, 0.3, 0.8)
+    u, v = np.round(_project(cfg, 0, ego, face, size)).astype(int)
+    assert depth[0, v, u] == pytest.approx(_optical_depth(cfg, 0, ego, face), rel=0.01)
+    # the box hides the ground behind it: nearer than the ground along the same ray
+    # and where the image shows one of the box's flat face colours (but on its outline, where a
+    # pixel filled with the face may look at the ground just before it)
+    plain = Renderer(scene, render_size=size)
+    behind = plain.depth(ego)[0]
+    hidden = depth[0] != behind
+    img = r.render(ego)[0]
+    shows_box = np.any(np.all(img[:, :, None] == r.face_colors[0][None, None], axis=-1), axis=-1)
+    assert hidden.sum() > 500 and not (hidden & ~shows_box).any() and hidden.sum() > 0.97 * shows_box.sum()
+    ground = hidden & (behind > 0)  # the rest hides the sky
+    assert ground.any() and (depth[0][ground] < behind[ground]).all()
+    assert depth[0][shows_box & ~hidden] == pytest.approx(behind[shows_box & ~hidden])
+    # pixels above the horizon see the sky: no depth
+    assert (depth[0, 0] == 0).all() and (depth[0, -1] > 0).all()

@@ -1,12 +1,12 @@
-"""The token loss with soft labels, against values worked out by hand."""
+"""The token loss with soft labels, the heading and depth losses, against values worked out by hand."""
 
 import math
 
 import jax.numpy as jnp
 import numpy as np
 
-from jparking.config import Config
-from jparking.train.losses import heading_per_sample, per_sample_loss, soft_token_targets
+from jparking.config import Config, from_dict
+from jparking.train.losses import depth_per_sample, heading_per_sample, loss_terms, per_sample_loss, soft_token_targets
 
 
 def test_soft_targets_are_a_gaussian_over_coordinate_bins():
@@ -72,3 +72,29 @@ def test_heading_loss_and_angle_error_by_hand():
     c, s = math.cos(math.radians(-170.0)), math.sin(math.radians(-170.0))
     np.testing.assert_allclose(np.asarray(se)[:2], [1.0, (1.0 - c) ** 2 + s ** 2], rtol=1e-5)
     np.testing.assert_allclose(np.asarray(err), [0.0, 170.0, 1.0], atol=1e-3)
+
+
+def test_depth_loss_by_hand():
+    """d_bound (1, 4, 1): bins at 1, 2, 3 m. True depths 2.2 m (bin 1), 0.6 m (bin 0: 0.6 rounds
+    to it), 0 (sky: not scored), 3.6 m (bin 3: beyond the last, not scored); the first sample's
+    two scored cells with logits (0, ln 2, 0) and (ln 3, 0, 0), the second's one cell (0, 0, 5)."""
+    cfg = from_dict({"model": {"d_bound": [1.0, 4.0, 1.0], "use_depth_distribution": True},
+                     "train": {"depth_weight": 0.5}})
+    depth = np.array([[[2.2, 0.6]], [[0.0, 3.6]], [[1.9, 0.0]]], np.float32)[:, None]  # (B, N, h, w)
+    logits = np.zeros((3, 1, 1, 2, 3), np.float32)
+    logits[0, 0, 0, 0] = [0, math.log(2), 0]
+    logits[0, 0, 0, 1] = [math.log(3), 0, 0]
+    logits[2, 0, 0, 0] = [0, 0, 5]
+    out = {"depth_logits": jnp.asarray(logits)}
+    total, cells, near = depth_per_sample(cfg, out, {"depth_gt": jnp.asarray(depth)})
+    first = -math.log(2 / 4) - math.log(3 / 5)  # softmax (1, 2, 1)/4 at bin 1; (3, 1, 1)/5 at bin 0
+    third = -math.log(1 / (2 + math.exp(5)))  # bin 1 (1.9 m) against a peak at bin 2: within one
+    np.testing.assert_allclose(np.asarray(total), [first, 0.0, third], rtol=1e-5)
+    np.testing.assert_array_equal(np.asarray(cells), [2, 0, 1])
+    np.testing.assert_array_equal(np.asarray(near), [2, 0, 1])
+    # the objective adds depth_weight × the mean over the batch's scored cells
+    tokens = np.full((3, 8), cfg.data.pad, np.int32)
+    batch = {"depth_gt": jnp.asarray(depth), "tokens": jnp.asarray(tokens)}
+    terms = loss_terms(cfg, {**out, "logits": jnp.zeros((3, 7, cfg.data.vocab_size))}, batch)
+    np.testing.assert_allclose(float(terms["depth_loss"]), (first + third) / 3, rtol=1e-5)
+    np.testing.assert_allclose(float(terms["loss"]), 0.5 * (first + third) / 3, rtol=1e-5)

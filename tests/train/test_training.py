@@ -224,25 +224,27 @@ def test_sigterm_saves_and_exits_cleanly(tmp_path, small_dataset):
 
 def test_bev_seg_head_and_moving_average_train_resume_and_validate(tmp_path):
     """One run with the options that change the train step, so that one compile covers them: the
-    auxiliary BEV head, the token loss's input noise and soft labels, the heading head and the
-    parameters' moving average.
+    auxiliary BEV head, the token loss's input noise and soft labels, the heading head, the depth
+    loss and the parameters' moving average.
 
     The average: after step 1 it is 0.1 * the initial parameters + 0.9 * the raw ones, and a
     resumed step 2 averages with d = 2/11 from there; the checkpoint holds the average as its
     variables and the raw parameters in its train part; the workdir with the average turned off
-    is a clear error. Then the epoch ends: a finite BEV and heading loss in the train metrics, the
-    heads' parameters off their initial values, and validation reports the BEV accuracy and IoUs,
-    the plain cross-entropy and the heading's angle error, and draws bev_seg.png. (Labels are
-    random here: this checks the plumbing, not learning.)"""
+    is a clear error. Then the epoch ends: a finite BEV, heading and depth loss in the train
+    metrics, the heads' parameters off their initial values, and validation reports the BEV
+    accuracy and IoUs, the plain cross-entropy, the heading's angle error and the depth scores,
+    and draws bev_seg.png and depth.png. (Labels are random here: this checks the plumbing, not
+    learning.)"""
     from jparking.models import init_variables
     from jparking.train.state import seed_keys
 
     grid = ((-10.0, 10.0, 0.4), (-10.0, 10.0, 0.4))  # configs/tiny.yaml's
-    data = write_small_dataset(tmp_path / "data", bev_bounds=grid)
+    data = write_small_dataset(tmp_path / "data", bev_bounds=grid, depth=True)
     wd = tmp_path / "seg"
     sets = ("model.bev_seg_head=true", "train.bev_seg_weight=1.0", "train.epochs=1", "data.frame_step=3",
             "train.token_input_noise=2", "train.token_label_sigma=3", "model.heading_head=true",
-            "train.heading_weight=0.5", "train.ema_decay=0.5")
+            "train.heading_weight=0.5", "model.use_depth_distribution=true", "train.depth_weight=0.5",
+            "train.ema_decay=0.5")
     _train(wd, data, *sets, max_steps=1)
     e1, raw1 = _average_and_raw(wd)
     cfg = load_config(TINY, [*FAST, *sets])
@@ -266,7 +268,9 @@ def test_bev_seg_head_and_moving_average_train_resume_and_validate(tmp_path):
     assert [t["step"] for t in train] == [1, 2, 3, 4]  # frames 0, 3, 6, ... of tasks of 20, 15, 12 frames
     assert all(np.isfinite(r["bev_seg_loss"]) and r["bev_seg_loss"] > 0 for r in train)
     assert all(np.isfinite(r["heading_loss"]) and r["heading_loss"] > 0 for r in train)
-    assert all(np.isfinite(r["loss"]) and r["loss"] > r["bev_seg_loss"] + 0.5 * r["heading_loss"] for r in train)
+    assert all(np.isfinite(r["depth_loss"]) and r["depth_loss"] > 0 for r in train)
+    assert all(np.isfinite(r["loss"]) and r["loss"] > r["bev_seg_loss"] + 0.5 * (r["heading_loss"] + r["depth_loss"])
+               for r in train)
     params = load_for_inference(wd, "latest")[1]["params"]  # the average
     assert np.all(np.asarray(params["heading_head"]["fc2"]["bias"]) != 0.0)  # starts at 0; the loss moved it
     head = params["bev_seg_head"]
@@ -275,9 +279,11 @@ def test_bev_seg_head_and_moving_average_train_resume_and_validate(tmp_path):
     assert np.all(np.asarray(head["conv2"]["bias"]) != 0.0)
     (val,) = _records(wd, "val")
     assert {"loss", "bev_seg_loss", "bev_acc", "bev_iou_occupied", "bev_iou_target", "greedy_l2", "heading_loss",
-            "heading_error_deg"} <= set(val)
+            "heading_error_deg", "depth_loss", "depth_within_1bin"} <= set(val)
+    assert val["depth_loss"] > 0 and 0.0 <= val["depth_within_1bin"] <= 1.0
     assert 0.0 <= val["heading_error_deg"] <= 180.0 and val["heading_loss"] > 0.0
     assert all(0.0 < val[k] < 1.0 for k in ("bev_acc", "bev_iou_occupied", "bev_iou_target"))
     picture = wd / "bev_seg.png"
     assert picture.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert cv2.imread(str(picture)).shape[0] >= 4 * 200  # the four val samples, a row each
+    assert (wd / "depth.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
