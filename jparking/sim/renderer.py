@@ -285,17 +285,19 @@ class Renderer:
                 self._draw_boxes(i, ego, box_sel, pos, ids, self.face_id_lists)
                 hit = np.flatnonzero(ids.ravel())
                 if hit.size:
-                    box, face = np.divmod(ids.ravel()[hit] - 1, 6)
-                    cam_w = ego @ self.cam2veh[i]
-                    rays = cam["rays"][hit] @ ego[:3, :3].T  # world directions, optical z = 1
-                    nrm = self.face_normals[box, face]
-                    along = np.einsum("pd,pd->p", nrm, rays)
-                    reach = np.einsum("pd,pd->p", nrm, self.face_centres[box, face] - cam_w[:3, 3])
-                    t = reach / np.where(np.abs(along) > 1e-9, along, 1e-9)
+                    # per drawn face: its normal in the ego frame and its plane's offset from
+                    # the camera; per drawn box: its depth range along the optical axis
+                    o_w = (ego @ self.cam2veh[i])[:3, 3]
+                    nrm = self.face_normals[box_sel] @ ego[:3, :3]  # (n, 6, 3) world -> ego
+                    reach = np.einsum("nfd,nfd->nf", self.face_normals[box_sel], self.face_centres[box_sel] - o_w)
+                    zs = (self.box_verts[box_sel] - o_w) @ (ego[:3, :3] @ cam["axis"])  # (n, 8)
+                    face_id = ids.ravel()[hit] - 1
+                    row, face = pos[face_id // 6], face_id % 6
+                    along = np.einsum("pd,pd->p", nrm[row, face], cam["rays"][hit])  # ego rays, optical z = 1
+                    t = reach[row, face] / np.where(np.abs(along) > 1e-9, along, 1e-9)
                     # a pixel on a face's outline may look just past it: keep t within the
                     # box's own depth range, and never behind the ground its ray meets
-                    zs = (self.box_verts[box] - cam_w[:3, 3]) @ (ego[:3, :3] @ cam["axis"])  # (p, 8)
-                    t = np.clip(t, np.maximum(zs.min(1), NEAR), zs.max(1))
+                    t = np.clip(t, np.maximum(zs.min(1), NEAR)[row], zs.max(1)[row])
                     behind = depth.ravel()[hit]
                     depth.ravel()[hit] = np.where(behind > 0, np.minimum(t, behind), t)
             out[i] = depth
