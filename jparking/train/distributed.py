@@ -26,6 +26,7 @@ it writes its share of a synthetic dataset.
 
 from __future__ import annotations
 
+import contextlib
 import os
 import sys
 import threading
@@ -130,12 +131,25 @@ class Watchdog:
         self.what = "started"
         self.beat = time.monotonic()
         self.stopping: str | None = None  # set when a signal asked to save and exit
+        self.busy = False  # within `working`: not waiting for anybody
         self._done = threading.Event()
         if enabled:
             threading.Thread(target=self._run, name="jparking-watchdog", daemon=True).start()
 
     def progress(self, what: str) -> None:
         self.what, self.beat = what, time.monotonic()
+
+    @contextlib.contextmanager
+    def working(self, what: str):
+        """No time-out while this process does work of its own that may take long (compiling,
+        initialising the model); the wait starts anew when it ends."""
+        self.progress(what)
+        self.busy = True
+        try:
+            yield
+        finally:
+            self.busy = False
+            self.progress(f"{what}: done")
 
     def resume_hint(self) -> str:
         ckpt = complete_checkpoint(self.checkpoints)
@@ -155,7 +169,7 @@ class Watchdog:
     def _run(self) -> None:
         while not self._done.wait(min(5.0, self.timeout_s / 10)):
             waited = time.monotonic() - self.beat
-            if waited <= self.timeout_s:
+            if waited <= self.timeout_s or self.busy:
                 continue
             k = jax.process_index()
             if self.stopping:
@@ -165,3 +179,36 @@ class Watchdog:
             exit_now(f"process {k}: no progress for {waited:.0f} s (train.barrier_timeout_s "
                      f"{self.timeout_s:g}) after '{self.what}': another process is hung or gone; exiting; "
                      f"{self.resume_hint()}", 3)
+
+
+class CompiledTogether:
+    """A jitted function that compiles on each first call with new argument shapes, with the
+    watchdog paused (compiling is this process's own work, not a wait for another), and in a
+    multi-process run then meets the other processes at a `barrier` before running.
+
+    Hosts compile at different speeds (a loaded CPU, a slower host). The slower one's compile
+    therefore never counts towards `train.barrier_timeout_s` on its own side, and the faster
+    one waits for it at the coordination service, bounded by that time-out and reported by what
+    it waited for, instead of inside the first collective. `lower(...).compile()` fills the cache
+    the call then uses. Every process calls the function with the same shapes in the same order,
+    so the barriers' names agree. One process: a plain call (`compile` still compiles ahead)."""
+
+    def __init__(self, fn, what: str, timeout_s: float, watchdog: Watchdog):
+        self.fn, self.what, self.timeout_s, self.watchdog = fn, what, timeout_s, watchdog
+        self._shapes: set = set()
+
+    def __call__(self, *args):
+        if jax.process_count() > 1:
+            self.compile(*args)
+        return self.fn(*args)
+
+    def compile(self, *args) -> None:
+        """Compile for `args`' shapes unless done, and (multi-process) meet the others after."""
+        key = tuple((getattr(x, "shape", None), str(getattr(x, "dtype", type(x)))) for x in jax.tree.leaves(args))
+        if key in self._shapes:
+            return
+        with self.watchdog.working(f"compiling {self.what}"):
+            self.fn.lower(*args).compile()
+        self._shapes.add(key)
+        barrier(f"jparking: {self.what} compiled ({len(self._shapes)})", self.timeout_s,
+                f"the other processes to compile {self.what}")

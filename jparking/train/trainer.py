@@ -38,7 +38,7 @@ from jparking.models import ParkingModel, make_plan_fn
 from jparking.sim.bev_map import BevGrid
 from jparking.train import losses
 from jparking.train.checkpoint import RunCheckpoints
-from jparking.train.distributed import PeerLost, Watchdog, barrier, is_peer_error, test_delay
+from jparking.train.distributed import CompiledTogether, PeerLost, Watchdog, barrier, is_peer_error, test_delay
 from jparking.train.optim import make_optimizer
 from jparking.train.state import TrainState, initial_state, update_ema
 
@@ -290,7 +290,8 @@ def train_and_evaluate(cfg: Config, workdir: str | Path, data_dir: str | None = 
     tx = make_optimizer(cfg.train, spec.steps_per_epoch)
 
     # ------------------------------------------------------------------ sharding
-    state = jax.jit(lambda: initial_state(cfg, tx), out_shardings=replicated)()
+    with watchdog.working("initialising the model"):
+        state = jax.jit(lambda: initial_state(cfg, tx), out_shardings=replicated)()
 
     def to_global(batch: dict) -> dict:
         return {k: jax.make_array_from_process_local_data(data_sharding, v) for k, v in batch.items()}
@@ -302,15 +303,20 @@ def train_and_evaluate(cfg: Config, workdir: str | Path, data_dir: str | None = 
         return {k: v[lo:lo + b] for k, v in batch.items()}
 
     # ------------------------------------------------------------------ step
-    train_step = jax.jit(make_train_step(cfg, model, tx), donate_argnums=0,
-                         in_shardings=(replicated, data_sharding), out_shardings=(replicated, replicated))
-    eval_step = jax.jit(make_eval_step(cfg, model), in_shardings=(replicated, data_sharding),
-                        out_shardings=replicated)
+    # Each compiled on its first call with new shapes; with several processes all of them then
+    # meet before its first collective (`CompiledTogether`).
+    timeout = cfg.train.barrier_timeout_s
+    train_step = CompiledTogether(jax.jit(make_train_step(cfg, model, tx), donate_argnums=0,
+                                          in_shardings=(replicated, data_sharding),
+                                          out_shardings=(replicated, replicated)), "the train step", timeout, watchdog)
+    eval_step = CompiledTogether(jax.jit(make_eval_step(cfg, model), in_shardings=(replicated, data_sharding),
+                                         out_shardings=replicated), "the validation step", timeout, watchdog)
     # Greedy decoding over the same sharded batches as eval_step: every process decodes its rows.
-    greedy = jax.jit(make_plan_fn(cfg), in_shardings=(replicated,) + (data_sharding,) * 4,
-                     out_shardings=replicated)
+    greedy = CompiledTogether(jax.jit(make_plan_fn(cfg), in_shardings=(replicated,) + (data_sharding,) * 4,
+                                      out_shardings=replicated), "greedy decoding", timeout, watchdog)
     # The processes agree on stopping: any process's flag stops them all at the same step.
-    any_flag = jax.jit(lambda flags: jnp.max(flags), in_shardings=data_sharding, out_shardings=replicated)
+    any_flag = CompiledTogether(jax.jit(lambda flags: jnp.max(flags), in_shardings=data_sharding,
+                                        out_shardings=replicated), "the stop flag's reduction", timeout, watchdog)
 
     def agree(flag: bool) -> bool:
         if not multi:
@@ -333,7 +339,8 @@ def train_and_evaluate(cfg: Config, workdir: str | Path, data_dir: str | None = 
     elif init_from is not None:
         from jparking.train.checkpoint import restore_variables
         variables = restore_variables(init_from, abstract.variables)
-        state = jax.jit(lambda v: initial_state(cfg, tx, v), out_shardings=replicated)(variables)
+        with watchdog.working("initialising the training state"):
+            state = jax.jit(lambda v: initial_state(cfg, tx, v), out_shardings=replicated)(variables)
         if main:
             log.info("initialised from %s", init_from)
 
@@ -456,7 +463,7 @@ def train_and_evaluate(cfg: Config, workdir: str | Path, data_dir: str | None = 
             while step < total:
                 batch = feed.next()
                 if not compiled:  # compile first, then hand the compiler's memory back (hostmem)
-                    train_step.lower(state, batch).compile()
+                    train_step.compile(state, batch)
                     release_free_memory()
                     compiled = True
                 state, metrics = train_step(state, batch)

@@ -98,7 +98,8 @@ def _run_two(workdir, data, max_steps, *, delay_s=0, signal_at=None, env=None, e
         if signal_at is not None:
             deadline = time.time() + TIMEOUT
             while not signal_at[0]():
-                assert time.time() < deadline and procs[0].poll() is None, "no step to signal at"
+                assert time.time() < deadline and procs[0].poll() is None, \
+                    "no step to signal at:\n" + "\n".join(log.read_text(errors="replace")[-3000:] for log in logs)
                 time.sleep(0.1)
             procs[1].send_signal(signal_at[1])
             t_sig = time.time()
