@@ -17,9 +17,10 @@ from jparking.geometry import CAMERAS
 
 
 def plot_depth(true_depths: Sequence[np.ndarray], pred_depths: Sequence[np.ndarray], d_max: float,
-               path: str | Path, titles: Sequence[str] | None = None, d_min: float = 0.0) -> Path:
-    """Write a PNG of (4, h, w) true and predicted depths (metres; a true depth outside
-    [d_min, d_max) or 0 is drawn grey), two rows per sample. Returns `path`."""
+               path: str | Path, titles: Sequence[str] | None = None) -> Path:
+    """Write a PNG of (4, h, w) true and predicted depths (metres, colours from 0 to `d_max`; a
+    true depth of 0, a cell the depth loss does not score, is drawn grey), two rows per sample.
+    Returns `path`."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -33,7 +34,7 @@ def plot_depth(true_depths: Sequence[np.ndarray], pred_depths: Sequence[np.ndarr
     fig, axes = plt.subplots(2 * n, 4, figsize=(8.0, 1.2 * 2 * n + 0.6), dpi=100, squeeze=False)
     for r, (t, p) in enumerate(zip(true_depths, pred_depths)):
         t = np.asarray(t, np.float64)
-        shown = np.where((t > 0) & (t >= d_min) & (t < d_max), t, np.nan)
+        shown = np.where(t > 0, t, np.nan)
         for k, (maps, what) in enumerate(((shown, "true"), (np.asarray(p, np.float64), "predicted"))):
             for c in range(4):
                 ax = axes[2 * r + k, c]

@@ -120,6 +120,8 @@ def make_eval_step(cfg: Config, model: ParkingModel):
             res["depth_sum"], res["depth_cells"], res["depth_near"] = losses.depth_per_sample(cfg, out, batch)
             lo, _, step = cfg.model.d_bound
             res["depth_pred"] = lo + step * jnp.argmax(out["depth_logits"], axis=-1).astype(jnp.float32)
+            _, scored = losses.depth_bins_of(cfg, batch["depth_gt"].astype(jnp.float32))
+            res["depth_scored"] = jnp.where(scored, batch["depth_gt"], 0.0)  # 0: not scored (drawn grey)
         if cfg.model.heading_head:
             res["heading_se"], res["heading_err_deg"] = losses.heading_per_sample(out, batch)
         return res
@@ -391,7 +393,7 @@ def train_and_evaluate(cfg: Config, workdir: str | Path, data_dir: str | None = 
                 shown += [(start + r, batch["bev_gt"][r], got["bev_pred"][r]) for r in range(int(mask.sum()))
                           if start + r in pictured]
             if cfg.train.depth_weight > 0:
-                shown_depth += [(start + r, batch["depth_gt"][r], got["depth_pred"][r])
+                shown_depth += [(start + r, got["depth_scored"][r], got["depth_pred"][r])
                                 for r in range(int(mask.sum())) if start + r in pictured]
             watchdog.progress("a validation batch")
         out = {"loss": sums["loss_sum"] / max(sums["weight"], 1.0)}
@@ -402,10 +404,8 @@ def train_and_evaluate(cfg: Config, workdir: str | Path, data_dir: str | None = 
             out["depth_loss"] = sums["depth_sum"] / max(sums["depth_cells"], 1.0)
             out["depth_within_1bin"] = sums["depth_near"] / max(sums["depth_cells"], 1.0)
             if main:
-                lo, hi, step = cfg.model.d_bound
-                plot_depth([t for _, t, _ in shown_depth], [p for _, _, p in shown_depth], hi - step / 2,
-                           workdir / "depth.png", titles=[val_samples[i].name.split("/")[-1] for i, _, _ in shown_depth],
-                           d_min=lo - step / 2)
+                plot_depth([t for _, t, _ in shown_depth], [p for _, _, p in shown_depth], cfg.model.d_bound[1],
+                           workdir / "depth.png", titles=[val_samples[i].name.split("/")[-1] for i, _, _ in shown_depth])
         if cfg.model.bev_seg_head:
             out["bev_seg_loss"] = sums["bev_seg_sum"] / max(sums["bev_seg_weight"], 1e-9)
             out.update(bev_seg_metrics(confusion))
