@@ -341,7 +341,8 @@ class TrainConfig:
     depth_weight: float = 0.0
     # Multi-process runs: the longest one process waits for the others, in seconds (to connect at
     # start-up, in a step's or validation's collectives, at a checkpoint's barriers, to save on
-    # SIGTERM); past it the process exits with a line naming the checkpoint to resume from. Keep
+    # SIGTERM; a process's own compiling does not count, the others wait for it at a barrier
+    # after); past it the process exits with a line naming the checkpoint to resume from. Keep
     # it above the slowest host's compilation, validation and save (docs/multihost.md).
     barrier_timeout_s: int = 1200
     # Global batches put on the devices ahead of the step that trains on them (the host reads
