@@ -10,21 +10,25 @@ XLA's worker threads come from per-thread arenas, which hand any large block to 
 `keep_freed_memory()` sets, through `mallopt(3)`: one arena (M_ARENA_MAX 1), no `mmap` for
 allocations (M_MMAP_MAX 0) and no trimming of the heap top (M_TRIM_THRESHOLD −1). The heap then
 grows to the peak once and is reused by every later step. The cost: the process keeps its peak
-footprint until it exits, which is what a training or evaluation process does anyway. Measured
+footprint until it exits. Measured on one compiled step and resident batches
 (benchmarks/README.md): 13–16% off CPU training steps at B4 batch 1 and at quickstart/tiny
-batch 16, but B4 steps at batch 4 were 2–14% slower with it (cause not found; measured before
-the convolution backward passes of benchmarks/README.md item (5)): set
-JPARKING_HOST_MALLOC=default for large CPU batches.
+batch 16, but B4 steps at batch 4 were 2–14% slower with it (cause not found).
 
 The heap then also keeps what the compiler freed (≈ 3 GB while compiling the B4 training step),
 and a step's scratch buffer would be added on top of it: the training loop (and
 benchmarks/bench_train.py) therefore calls `release_free_memory()` once, after compiling the
 step and before running it.
 
-It acts only on glibc (Linux) and only where it is called: the entry points (`jparking-train`
-or `train.py`, `jparking-evaluate` or `evaluate.py`, `jparking-quickstart`, our benchmarks, the
-test session) call it first thing, before any thread starts. Set `JPARKING_HOST_MALLOC=default` to leave the allocator alone.
-A library user can call it at the top of a script.
+**It is off unless asked for** (`JPARKING_HOST_MALLOC=keep`). In a whole run, with the input
+pipeline's worker processes and checkpoints beside the steps, kept memory cost time
+(benchmarks/README.md item (4)): train.py on a closed-loop round's config ran slower with it in
+every back-to-back pair, and the quickstart, the same training to the bit, took 28.5 min with
+it and 24.2 min without (runs on two days; its round's steps 0.38–0.63 s against 0.31–0.33, its
+held-out evaluation 4.6 min against 1.8).
+The entry points (`jparking-train` or `train.py`, `jparking-evaluate` or `evaluate.py`,
+`jparking-quickstart`, our benchmarks, the test session) call `keep_freed_memory()` first
+thing, before any thread starts, so that the variable takes effect; it acts only on glibc
+(Linux). A library user can call it at the top of a script.
 """
 
 from __future__ import annotations
@@ -47,13 +51,14 @@ def keep_freed_memory() -> bool:
     """Tune glibc malloc for long-running jitted CPU work; True when the settings were applied.
 
     Call it before jax starts its thread pools (first thing in a script). Idempotent; a no-op
-    off glibc or with JPARKING_HOST_MALLOC=default."""
+    off glibc and unless JPARKING_HOST_MALLOC=keep."""
     global _applied
     if _applied:
         return True
-    setting = os.environ.get(ENV_VAR, "keep").strip().lower()
+    setting = os.environ.get(ENV_VAR, "default").strip().lower()
     if setting not in ("keep", "default"):
-        raise ValueError(f"{ENV_VAR}={setting!r}: expected 'keep' (the default) or 'default'")
+        raise ValueError(f"{ENV_VAR}={setting!r}: expected 'default' (the default: glibc's own "
+                         f"settings) or 'keep'")
     if setting == "default" or not sys.platform.startswith("linux"):
         return False
     try:
@@ -89,7 +94,7 @@ def release_free_memory() -> bool:
 
 
 def run_command(main) -> int:
-    """A long-running command: the host allocator set up before jax starts its threads (no
-    per-step page faults), then `main()` on the command line; returns its exit status."""
+    """A long-running command: the host allocator set up before jax starts its threads (as
+    JPARKING_HOST_MALLOC asks), then `main()` on the command line; returns its exit status."""
     keep_freed_memory()
     return main()

@@ -16,7 +16,7 @@ _xla.install()  # before JAX starts its backend; the subprocesses inherit it
 
 from jparking.hostmem import keep_freed_memory  # noqa: E402
 
-keep_freed_memory()  # as the entry points do: jitted steps reuse their buffers
+keep_freed_memory()  # as the entry points do (JPARKING_HOST_MALLOC; default: glibc's own settings)
 
 from tests._datasets import write_small_dataset  # noqa: E402
 

@@ -61,6 +61,14 @@ def test_default_allocator_faults_on_every_round():
     assert min(plain["faults"]) > PAGES // 2, plain
 
 
+def test_unset_leaves_the_allocator_alone():
+    env = {"PATH": "/usr/bin:/bin"}
+    out = subprocess.run([sys.executable, "-c", PROBE], env=env, capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    plain = json.loads(out.stdout.strip().splitlines()[-1])
+    assert plain["applied"] is False and min(plain["faults"]) > PAGES // 2, plain
+
+
 def test_bad_setting_names_the_variable():
     env = {"JPARKING_HOST_MALLOC": "huge", "PATH": "/usr/bin:/bin"}
     out = subprocess.run([sys.executable, "-c", "from jparking.hostmem import keep_freed_memory; "
@@ -93,8 +101,8 @@ print(json.dumps({"base": base, "kept": kept, "after": rss(), "released": releas
 
 def test_release_hands_kept_memory_back():
     """With freed memory kept, the heap holds what was freed until release_free_memory()."""
-    out = subprocess.run([sys.executable, "-c", RELEASE], env={"PATH": "/usr/bin:/bin"}, capture_output=True,
-                         text=True, timeout=120)
+    out = subprocess.run([sys.executable, "-c", RELEASE], env={"JPARKING_HOST_MALLOC": "keep", "PATH": "/usr/bin:/bin"},
+                         capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr
     r = json.loads(out.stdout.strip().splitlines()[-1])
     assert r["released"] is True
