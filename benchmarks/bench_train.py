@@ -56,18 +56,22 @@ def build(config: str, batch: int, sets=()):
     """(jitted train step compiled for `batch`, a fresh state, a synthetic batch, compile seconds)."""
     from jparking.config import load_config
     from jparking.models import ParkingModel
-    from jparking.train.optim import make_optimizer
+    from jparking.train.optim import make_optimizer, schedule_values
     from jparking.train.state import initial_state
     from jparking.train.trainer import make_train_step
 
     cfg = load_config(config, [f"train.batch_size={batch}", *sets])
     model = ParkingModel(cfg)
-    tx = make_optimizer(cfg.train, 100)
-    state = initial_state(cfg, tx)  # the state a run starts from
+    state = initial_state(cfg, make_optimizer(cfg.train, 100))  # the state a run starts from
     b = jax.device_put(synthetic_batch(cfg, batch, np.random.default_rng(0)))
+    schedule = jax.device_put(schedule_values(cfg.train, 100))
     t0 = time.perf_counter()
-    step = jax.jit(make_train_step(cfg, model, tx), donate_argnums=0).lower(state, b).compile()
+    compiled = jax.jit(make_train_step(cfg, model), donate_argnums=0).lower(state, b, schedule).compile()
     seconds = time.perf_counter() - t0
+
+    def step(state, batch):
+        return compiled(state, batch, schedule)
+
     release_free_memory()  # as the training loop does after compiling its step (jparking/hostmem.py)
     return step, state, b, seconds
 

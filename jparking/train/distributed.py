@@ -191,11 +191,14 @@ class CompiledTogether:
     one waits for it at the coordination service, bounded by that time-out and reported by what
     it waited for, instead of inside the first collective. `lower(...).compile()` fills the cache
     the call then uses. Every process calls the function with the same shapes in the same order,
-    so the barriers' names agree. One process: a plain call (`compile` still compiles ahead)."""
+    so the barriers' names agree. One process: a plain call (`compile` still compiles ahead).
+    `shapes` (default: a new set) holds the shapes already compiled for: a jitted function reused
+    by several runs of one process passes the same set to each, so that none compiles or meets
+    the others twice."""
 
-    def __init__(self, fn, what: str, timeout_s: float, watchdog: Watchdog):
+    def __init__(self, fn, what: str, timeout_s: float, watchdog: Watchdog, shapes: set | None = None):
         self.fn, self.what, self.timeout_s, self.watchdog = fn, what, timeout_s, watchdog
-        self._shapes: set = set()
+        self._shapes: set = set() if shapes is None else shapes
 
     def __call__(self, *args):
         if jax.process_count() > 1:

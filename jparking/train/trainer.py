@@ -1,6 +1,6 @@
 """The training loop: `train_and_evaluate(cfg, workdir, data_dir)`.
 
-Read top to bottom: mesh, input, model, sharding, step, checkpoint, evaluation, loop.
+Read top to bottom: mesh, input, optimiser, programs, state, checkpoint, validation, loop.
 One code path serves one device, many devices and many processes: a 1-D `Mesh` over every
 device of every process with the batch sharded along its "data" axis and the parameters
 replicated; under `jit` the BatchNorm statistics are then over the global batch.
@@ -9,6 +9,7 @@ replicated; under `jit` the BatchNorm statistics are then over the global batch.
 from __future__ import annotations
 
 import collections
+import dataclasses
 import json
 import logging
 import math
@@ -16,6 +17,7 @@ import shutil
 import signal
 import time
 from pathlib import Path
+from typing import Any
 
 import jax
 import jax.numpy as jnp
@@ -39,7 +41,7 @@ from jparking.sim.bev_map import BevGrid
 from jparking.train import losses
 from jparking.train.checkpoint import RunCheckpoints
 from jparking.train.distributed import CompiledTogether, PeerLost, Watchdog, barrier, is_peer_error, test_delay
-from jparking.train.optim import make_optimizer
+from jparking.train.optim import make_optimizer, schedule_values
 from jparking.train.state import TrainState, initial_state, update_ema
 
 log = logging.getLogger("jparking.train")
@@ -77,10 +79,13 @@ class DeviceFeed:
         return self.queue[0][0] if self.queue else self.it.get_state()
 
 
-def make_train_step(cfg: Config, model: ParkingModel, tx: optax.GradientTransformation):
-    """train_step(state, batch) -> (state, metrics); pure, to be jitted with donated state."""
+def make_train_step(cfg: Config, model: ParkingModel):
+    """train_step(state, batch, schedule) -> (state, metrics); pure, to be jitted with donated
+    state. `schedule` is the run's `optim.schedule_values` (arrays): runs that differ only in
+    their learning rate, epochs or steps per epoch share the compiled step."""
 
-    def train_step(state: TrainState, batch: dict):
+    def train_step(state: TrainState, batch: dict, schedule: dict):
+        tx = make_optimizer(cfg.train, values=schedule)
         rng = jax.random.fold_in(state.rng, state.step)
         k_drop, k_noise = jax.random.split(rng)
         inputs = batch
@@ -127,6 +132,52 @@ def make_eval_step(cfg: Config, model: ParkingModel):
         return res
 
     return eval_step
+
+
+# Settings the jitted programs do not read (where the data lies and how it is loaded, how often
+# to validate) or read as arguments (the schedule's numbers, `optim.schedule_values`): runs that
+# differ only in them share one set of programs per process, compiled once. Behaviour cloning and
+# a closed-loop learning round's fine-tuning (other data, epochs and rate) are such runs.
+_HOST_ONLY = {"data": ("data_dir", "num_workers", "prefetch_buffer", "read_threads", "on_bad_sample"),
+              "train": ("epochs", "learning_rate", "val_every_epochs")}
+
+
+@dataclasses.dataclass
+class _Programs:
+    train_step: Any
+    eval_step: Any
+    greedy: Any
+    any_flag: Any
+    compiled: dict[str, set] = dataclasses.field(default_factory=lambda: collections.defaultdict(set))
+
+
+_PROGRAMS: dict = {}
+
+
+def _programs(cfg: Config, mesh: Mesh) -> _Programs:
+    """The jitted programs of a run of `cfg` on `mesh`, shared with this process's earlier runs
+    of the same network (`_HOST_ONLY`); `compiled` records the argument shapes each one has
+    compiled for (and, with several processes, met the others after: `CompiledTogether`)."""
+    blank = {section: dataclasses.replace(getattr(cfg, section), **{
+        k: getattr(type(getattr(cfg, section)), k) for k in keys}) for section, keys in _HOST_ONLY.items()}
+    key = (cfg.replace(**blank), tuple(d.id for d in mesh.devices.flat))
+    if key not in _PROGRAMS:
+        model = ParkingModel(cfg)
+        replicated, data_sharding = NamedSharding(mesh, P()), NamedSharding(mesh, P("data"))
+        _PROGRAMS[key] = _Programs(
+            train_step=jax.jit(make_train_step(cfg, model), donate_argnums=0,
+                               in_shardings=(replicated, data_sharding, replicated),
+                               out_shardings=(replicated, replicated)),
+            eval_step=jax.jit(make_eval_step(cfg, model), in_shardings=(replicated, data_sharding),
+                              out_shardings=replicated),
+            # greedy decoding over the same sharded batches as eval_step: every process decodes its rows
+            greedy=jax.jit(make_plan_fn(cfg), in_shardings=(replicated,) + (data_sharding,) * 4,
+                           out_shardings=replicated),
+            # the processes agree on stopping: any process's flag stops them all at the same step
+            any_flag=jax.jit(lambda flags: jnp.max(flags), in_shardings=data_sharding, out_shardings=replicated))
+        while len(_PROGRAMS) > 4:
+            _PROGRAMS.pop(next(iter(_PROGRAMS)))
+    return _PROGRAMS[key]
 
 
 def _data_dir(cfg: Config, workdir: Path, data_dir: str | None) -> Path:
@@ -287,13 +338,31 @@ def train_and_evaluate(cfg: Config, workdir: str | Path, data_dir: str | None = 
     spec = make_spec(len(train_samples), cfg.train.batch_size, cfg.train.epochs,
                      jax.process_index(), jax.process_count())
 
-    # ------------------------------------------------------------------ model + optimiser
-    model = ParkingModel(cfg)
+    # ------------------------------------------------------------------ optimiser
     tx = make_optimizer(cfg.train, spec.steps_per_epoch)
+    schedule = jax.device_put(schedule_values(cfg.train, spec.steps_per_epoch), replicated)
 
-    # ------------------------------------------------------------------ sharding
-    with watchdog.working("initialising the model"):
-        state = jax.jit(lambda: initial_state(cfg, tx), out_shardings=replicated)()
+    # ------------------------------------------------------------------ programs
+    # Each compiled on its first call with new shapes (this process's earlier runs of the same
+    # network compiled them already); with several processes all of them then meet before its
+    # first collective (`CompiledTogether`).
+    programs = _programs(cfg, mesh)
+    timeout = cfg.train.barrier_timeout_s
+    train_step, eval_step, greedy, any_flag = (
+        CompiledTogether(fn, what, timeout, watchdog, programs.compiled[what])
+        for what, fn in (("the train step", programs.train_step), ("the validation step", programs.eval_step),
+                         ("greedy decoding", programs.greedy), ("the stop flag's reduction", programs.any_flag)))
+
+    # ------------------------------------------------------------------ state
+    # The state's shapes; its values come from a checkpoint, from `init_from`, or else from a
+    # fresh initialisation (the network's init compiled for a fast compile: it runs once).
+    abstract = jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=replicated),
+                            jax.eval_shape(lambda: initial_state(cfg, tx)))
+
+    def fresh_state() -> TrainState:
+        with watchdog.working("initialising the model"):
+            init = jax.jit(lambda: initial_state(cfg, tx), out_shardings=replicated).lower()
+            return init.compile(compiler_options={"xla_backend_optimization_level": 0})()
 
     def to_global(batch: dict) -> dict:
         return {k: jax.make_array_from_process_local_data(data_sharding, v) for k, v in batch.items()}
@@ -304,22 +373,6 @@ def train_and_evaluate(cfg: Config, workdir: str | Path, data_dir: str | None = 
         lo = jax.process_index() * b
         return {k: v[lo:lo + b] for k, v in batch.items()}
 
-    # ------------------------------------------------------------------ step
-    # Each compiled on its first call with new shapes; with several processes all of them then
-    # meet before its first collective (`CompiledTogether`).
-    timeout = cfg.train.barrier_timeout_s
-    train_step = CompiledTogether(jax.jit(make_train_step(cfg, model, tx), donate_argnums=0,
-                                          in_shardings=(replicated, data_sharding),
-                                          out_shardings=(replicated, replicated)), "the train step", timeout, watchdog)
-    eval_step = CompiledTogether(jax.jit(make_eval_step(cfg, model), in_shardings=(replicated, data_sharding),
-                                         out_shardings=replicated), "the validation step", timeout, watchdog)
-    # Greedy decoding over the same sharded batches as eval_step: every process decodes its rows.
-    greedy = CompiledTogether(jax.jit(make_plan_fn(cfg), in_shardings=(replicated,) + (data_sharding,) * 4,
-                                      out_shardings=replicated), "greedy decoding", timeout, watchdog)
-    # The processes agree on stopping: any process's flag stops them all at the same step.
-    any_flag = CompiledTogether(jax.jit(lambda flags: jnp.max(flags), in_shardings=data_sharding,
-                                        out_shardings=replicated), "the stop flag's reduction", timeout, watchdog)
-
     def agree(flag: bool) -> bool:
         if not multi:
             return flag
@@ -329,7 +382,6 @@ def train_and_evaluate(cfg: Config, workdir: str | Path, data_dir: str | None = 
     # ------------------------------------------------------------------ checkpoint
     ckpts = RunCheckpoints(workdir, cfg.train.keep_best, cfg.train.barrier_timeout_s)
     data_state = None
-    abstract = jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=replicated), state)
     restored = ckpts.restore_latest(abstract.variables, abstract.train_part())
     if restored is not None:
         variables, train_part, meta = restored
@@ -345,6 +397,8 @@ def train_and_evaluate(cfg: Config, workdir: str | Path, data_dir: str | None = 
             state = jax.jit(lambda v: initial_state(cfg, tx, v), out_shardings=replicated)(variables)
         if main:
             log.info("initialised from %s", init_from)
+    else:
+        state = fresh_state()
 
     it = make_iterator(train_samples, cfg.data, spec, seed=cfg.train.seed)
     if data_state is not None:
@@ -463,10 +517,10 @@ def train_and_evaluate(cfg: Config, workdir: str | Path, data_dir: str | None = 
             while step < total:
                 batch = feed.next()
                 if not compiled:  # compile first, then hand the compiler's memory back (hostmem)
-                    train_step.compile(state, batch)
+                    train_step.compile(state, batch, schedule)
                     release_free_memory()
                     compiled = True
-                state, metrics = train_step(state, batch)
+                state, metrics = train_step(state, batch, schedule)
                 feed.fill()  # the next batches' reading and transfer overlap this step
                 if wait_each_step:
                     jax.block_until_ready(metrics["loss"])

@@ -21,7 +21,7 @@ import pytest
 
 from jparking.config import load_config
 from jparking.train.checkpoint import load_for_inference, resolve_checkpoint
-from jparking.train.optim import make_schedule
+from jparking.train.optim import make_schedule, schedule_values
 from jparking.train.state import TrainState, update_ema
 
 from tests._datasets import write_small_dataset
@@ -30,7 +30,8 @@ from tests._xla import flags_with_devices
 REPO = Path(__file__).resolve().parents[2]
 TINY = str(REPO / "configs" / "tiny.yaml")
 # Same hyper-parameters in every test, so that the compiled steps are shared through the
-# persistent compilation cache (a learning rate or schedule is a constant of the program).
+# persistent compilation cache (the schedule's kind is a constant of the program; its numbers,
+# the learning rate among them, are arguments).
 FAST = ["data.num_workers=0", "train.val_greedy_samples=4", "train.log_every_steps=1",
         "train.schedule=constant", "train.learning_rate=3e-3"]
 
@@ -59,6 +60,55 @@ def test_cosine_schedule_is_stepped_per_epoch():
     lrs = [float(sched(s)) for s in (0, 9, 10, 19, 20, 30)]
     assert lrs[0] == lrs[1] == 1.0
     np.testing.assert_allclose(lrs[2:], [0.5 * (1 + np.cos(np.pi * e / 4)) for e in (1, 1, 2, 3)], rtol=1e-6)
+
+
+def test_schedule_numbers_as_arrays_match_optax():
+    """The schedules built from traced numbers (as the train step builds them) against optax's
+    own schedules and the concrete numbers."""
+    import optax
+
+    cfg = load_config(TINY, ["train.epochs=3", "train.learning_rate=0.2", "train.schedule=cosine_step",
+                             "train.warmup_steps=5"]).train
+    steps = jnp.arange(0, 40)
+    values = schedule_values(cfg, 10)
+    traced = jax.jit(lambda v: jax.vmap(make_schedule(cfg, values=v))(steps))(values)
+    ref = optax.join_schedules([optax.linear_schedule(0.0, 0.2, 5), optax.cosine_decay_schedule(0.2, 30)], [5])
+    # optax raises its cosine factor to the power 1.0 (float rounding: ~3e-6 relative near the end)
+    np.testing.assert_allclose(traced, [ref(int(s)) for s in steps], rtol=1e-5, atol=1e-9)
+    np.testing.assert_allclose(traced, jax.vmap(make_schedule(cfg, 10))(steps), rtol=1e-6)
+    per_epoch = load_config(TINY, ["train.epochs=4", "train.learning_rate=1.0"]).train
+    traced = jax.jit(lambda v: jax.vmap(make_schedule(per_epoch, values=v))(steps))(schedule_values(per_epoch, 10))
+    np.testing.assert_allclose(traced, 0.5 * (1 + np.cos(np.pi * (np.arange(40) // 10) / 4)), rtol=1e-6, atol=1e-7)
+
+
+def test_runs_share_the_train_step_and_keep_their_own_rate(tmp_path, small_dataset):
+    """Runs that differ only in data, epochs and learning rate run one compiled train step (a
+    closed-loop learning round's fine-tuning after behaviour cloning), each with its own rate:
+    one SGD step from the same parameters and batch (momentum 0, so the update is −lr·(g + wd·θ))
+    moves the parameters in proportion to the learning rate."""
+    from jparking.train import trainer
+
+    sets = ["data.num_workers=0", "train.optimizer=sgd", "train.schedule=constant"]
+    base = load_config(TINY, sets + ["train.learning_rate=1e-3"])
+    trainer.train_and_evaluate(base, tmp_path / "start", str(small_dataset), max_steps=1, progress=False)
+    start = resolve_checkpoint(tmp_path / "start", "latest")
+    runs = {}
+    for name, lr, epochs in (("a", 1e-3, 2), ("b", 4e-3, 5)):
+        cfg = load_config(TINY, sets + [f"train.learning_rate={lr}", f"train.epochs={epochs}"])
+        trainer.train_and_evaluate(cfg, tmp_path / name, str(small_dataset), max_steps=1, init_from=start,
+                                   progress=False)
+        runs[name] = load_for_inference(tmp_path / name, "latest")[1]["params"]
+    programs = [p for key, p in trainer._PROGRAMS.items() if key[0].train.optimizer == "sgd"]
+    assert len(programs) == 1 and programs[0].train_step._cache_size() == 1
+    theta = [np.asarray(t, np.float64) for t in jax.tree.leaves(load_for_inference(tmp_path / "start", "latest")[1]["params"])]
+    a, b = ([np.asarray(r, np.float64) - t for r, t in zip(jax.tree.leaves(runs[k]), theta)] for k in "ab")
+    eps = float(np.finfo(np.float32).eps)
+    # each float32 parameter is rounded once after its update: |error| <= eps·|θ| per run
+    bound = [5 * eps * np.abs(t) + 1e-5 * np.abs(d) + 1e-12 for t, d in zip(theta, b)]
+    for da, db, bd in zip(a, b, bound):
+        assert np.all(np.abs(db - 4.0 * da) <= bd)
+    # and the rates differ where it shows: b's own rate, not a's, moved it
+    assert sum(int(np.sum(3 * np.abs(da) > 2 * bd)) for da, bd in zip(a, bound)) > 1000
 
 
 def test_loss_falls_and_checkpoints(tmp_path, small_dataset):
