@@ -22,9 +22,9 @@ step and before running it.
 **It is off unless asked for** (`JPARKING_HOST_MALLOC=keep`). In a whole run, with the input
 pipeline's worker processes and checkpoints beside the steps, kept memory cost time
 (benchmarks/README.md item (4)): train.py on a closed-loop round's config ran slower with it in
-every back-to-back pair, and the quickstart, the same training to the bit, took 28.5 min with
-it and 24.2 min without (runs on two days; its round's steps 0.38–0.63 s against 0.31–0.33, its
-held-out evaluation 4.6 min against 1.8).
+every back-to-back pair; in the quickstart the round's steps ran 1.5–2× slower than the same
+run's behaviour cloning with it and 0.8–1.06× without, and the quickstart, the same training to
+the bit, took 28.5 min with it and 24.2 min without (runs a day apart).
 The entry points (`jparking-train` or `train.py`, `jparking-evaluate` or `evaluate.py`,
 `jparking-quickstart`, our benchmarks, the test session) call `keep_freed_memory()` first
 thing, before any thread starts, so that the variable takes effect; it acts only on glibc
