@@ -37,7 +37,9 @@ model:
   # shows is, instead of into every depth bin. Measured (docs/dagger.md, "Supervising the lift's
   # depth"): on 150 validation-split episodes 78.0% against 70.0% without (+8.0 [+0.6, +15.2],
   # paired), and the first policy of this file that parks clearly more often with its cameras
-  # than blind (on 150 held-out episodes 79.3% sighted, 65.3% blind).
+  # than blind (on 150 held-out episodes 79.3% sighted, 65.3% blind). That was one training:
+  # three more parked 59% and barely more than blind (docs/dagger.md, "The same recipe trained
+  # again").
   use_depth_distribution: true
   # The target as the reference gives it: a square around the slot's centre, no heading, so the
   # slot's heading and its neighbours can only come from the cameras. Measured (docs/dagger.md,
