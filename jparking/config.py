@@ -39,6 +39,11 @@ class ConfigError(UserError):
 # ----------------------------------------------------------------------------------------------
 
 
+# DataConfig fields that say where the data lies and how it is loaded: no jitted program reads
+# them (programs cached by config ignore them).
+DATA_LOADER_FIELDS = ("data_dir", "num_workers", "prefetch_buffer", "read_threads", "on_bad_sample")
+
+
 @dataclass(frozen=True)
 class DataConfig:
     """Dataset layout, trajectory tokens and the input pipeline (docs/design.md §2–3)."""

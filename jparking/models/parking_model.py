@@ -54,7 +54,7 @@ import jax.numpy as jnp
 import numpy as np
 from flax import linen as nn
 
-from jparking.config import Config, DataConfig
+from jparking.config import DATA_LOADER_FIELDS, Config, DataConfig
 from jparking.kernels import resolve as resolve_kernels
 from jparking.tokens import detokenize
 from jparking.models.bev_encoder import BevEncoder
@@ -322,8 +322,8 @@ def make_plan_fn(cfg: Config, use_cache: bool = True):
     held-out evaluation — share its compilations instead of compiling the same program again."""
     # the network reads cfg.model and cfg.data only; where the data lies and how it is loaded
     # change nothing it computes
-    loader = ("data_dir", "num_workers", "prefetch_buffer", "read_threads", "on_bad_sample")
-    key = (cfg.model, dataclasses.replace(cfg.data, **{k: getattr(DataConfig, k) for k in loader}), use_cache)
+    key = (cfg.model, dataclasses.replace(cfg.data, **{k: getattr(DataConfig, k) for k in DATA_LOADER_FIELDS}),
+           use_cache)
     if key not in _PLAN_FNS:
         _PLAN_FNS[key] = _plan_fn(cfg, use_cache)
         while len(_PLAN_FNS) > 8:

@@ -26,7 +26,7 @@ import optax
 from jax.sharding import Mesh, NamedSharding, PartitionSpec as P
 from tqdm import tqdm
 
-from jparking.config import Config, ConfigError, save_config
+from jparking.config import DATA_LOADER_FIELDS, Config, ConfigError, save_config
 from jparking.data.pipeline import eval_batches, make_iterator, make_spec
 from jparking.data.reader import scan_split
 from jparking.errors import UserError
@@ -138,8 +138,7 @@ def make_eval_step(cfg: Config, model: ParkingModel):
 # to validate) or read as arguments (the schedule's numbers, `optim.schedule_values`): runs that
 # differ only in them share one set of programs per process, compiled once. Behaviour cloning and
 # a closed-loop learning round's fine-tuning (other data, epochs and rate) are such runs.
-_HOST_ONLY = {"data": ("data_dir", "num_workers", "prefetch_buffer", "read_threads", "on_bad_sample"),
-              "train": ("epochs", "learning_rate", "val_every_epochs")}
+_HOST_ONLY = {"data": DATA_LOADER_FIELDS, "train": ("epochs", "learning_rate", "val_every_epochs")}
 
 
 @dataclasses.dataclass
