@@ -11,6 +11,10 @@ data:
   image_size: [48, 96]
   frame_step: 2
   num_workers: 2
+  # Half the training samples seen mirrored across the car's axis (docs/design.md §5): off here.
+  # Measured (docs/dagger.md, "Mirrored samples and mirrored plans"), one training: 59.3% of 150
+  # validation-split episodes against this file's 73.3 (same machine). To try it:
+  # mirror_prob: 0.5
 model:
   backbone: efficientnet-b0
   backbone_width_scale: 0.25
@@ -94,6 +98,10 @@ eval:
   # (docs/dagger.md, "Re-planning twice a second"): the same round-1 checkpoint parks 74.0%
   # against 63.3% at 1 Hz, and with its DAgger round rolled out at 2 Hz as well 79.3%.
   trajectory_pub_frequency: 2.0
+  # Each plan averaged with the mirror image of the plan of the mirrored view (docs/design.md §7):
+  # off here. Measured on two checkpoints (docs/dagger.md): -9.7 points [-15.4, -3.8] over 300
+  # validation-split episodes, more askew stops. To try it:
+  # mirror_average: true
 dagger:
   # One DAgger round after the behaviour-cloning run (docs/dagger.md): 30 roll-outs on
   # training-split worlds, up to 3 oracle-labelled states each, 2 epochs over the aggregate at

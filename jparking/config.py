@@ -41,7 +41,7 @@ class ConfigError(UserError):
 
 # DataConfig fields that say where the data lies and how it is loaded: no jitted program reads
 # them (programs cached by config ignore them).
-DATA_LOADER_FIELDS = ("data_dir", "num_workers", "prefetch_buffer", "read_threads", "on_bad_sample")
+DATA_LOADER_FIELDS = ("data_dir", "num_workers", "prefetch_buffer", "read_threads", "on_bad_sample", "mirror_prob")
 
 
 @dataclass(frozen=True)
@@ -90,6 +90,11 @@ class DataConfig:
     read_threads: int = 2
     # What a bad sample does: "skip" counts and logs it, "error" stops with its reason.
     on_bad_sample: Literal["skip", "error"] = "skip"
+    # Training only: the probability that a sample is seen mirrored across the car's axis
+    # (y -> -y: images flipped left-right, left and right cameras swapped, the rig, target,
+    # waypoints, progress sign, depth and BEV labels mirrored with them; docs/design.md §5),
+    # drawn anew for every sample of every epoch from (train.seed, its position in the run).
+    mirror_prob: float = 0.0
 
     def __post_init__(self):
         for name in ("train_split", "val_split"):
@@ -102,6 +107,8 @@ class DataConfig:
         _nonnegative(self, "num_workers", "prefetch_buffer")
         _positive(self, "read_threads")
         _in(self, "item_number", (2, 3))
+        if not 0.0 <= self.mirror_prob <= 1.0:
+            _fail(self, "mirror_prob", self.mirror_prob, "a probability in [0, 1]")
         if self.append_token != 3:
             _fail(self, "append_token", self.append_token, "3 (BOS, EOS, PAD)")
         if not self.xy_max > 0:
@@ -546,6 +553,12 @@ class EvalConfig:
     # sim.camera_config): a different file evaluates a car whose cameras moved after they were
     # calibrated (evaluate.py --calibration).
     calibration: str = ""
+    # Plan each re-plan twice, from the view as it is and from its mirror image (the images
+    # flipped left-right, left and right cameras swapped, the rig and the target mirrored across
+    # the car's axis), and drive the mean of the plan and the mirror plan's mirror image
+    # (docs/design.md §7): a bias of the network towards one side cancels. Twice the network
+    # calls per re-plan.
+    mirror_average: bool = False
 
     def __post_init__(self):
         _positive(self, "episodes", "trajectory_pub_frequency", "target_speed", "timeout_s", "workers")
@@ -658,6 +671,11 @@ class Config:
                     else "bev_encoder_channels[-1] fused channels")
             raise ConfigError(f"model.tf_de_dim = {m.tf_de_dim}: expected {need}, the {what} of "
                               f"memory_layout '{m.memory_layout}'")
+
+        if self.data.mirror_prob > 0 and m.bev_y_bound[0] != -m.bev_y_bound[1]:
+            raise ConfigError(f"data.mirror_prob = {self.data.mirror_prob} with model.bev_y_bound = "
+                              f"{list(m.bev_y_bound)}: a mirrored sample's BEV labels need a grid symmetric "
+                              "about the car's axis (bounds [-y, y])")
 
         d, e = self.dagger, self.eval
         if d.oracle_yaw_deg >= e.max_yaw_error_deg:

@@ -178,6 +178,27 @@ def camera_matrices(cam_cfg: dict, image_size: tuple[int, int] | None = None):
     return np.stack(ks), np.stack(v2c), np.stack(c2v)
 
 
+# Camera k of a mirrored rig is the mirror image of camera MIRRORED_CAMERAS[k]: front and rear
+# stay, left and right trade places.
+MIRRORED_CAMERAS = (0, 2, 1, 3)
+
+
+def mirror_rig(intrinsics: np.ndarray, veh2cam_m: np.ndarray, image_width: int) -> tuple[np.ndarray, np.ndarray]:
+    """The camera matrices (4, 3, 3), (4, 4, 4) that see the world mirrored across the ego x–z
+    plane (y -> −y) in images flipped left-right, cameras in `MIRRORED_CAMERAS` order.
+
+    A point X seen by camera (K, E) at pixel column u is, mirrored (S X, S = diag(1, −1, 1)),
+    seen at column W − 1 − u by (K', E') with E' = F E S (F = diag(−1, 1, 1) flips the optical
+    x axis, so E' is a proper rotation again) and K' = K with c_x' = W − 1 − c_x, W the image
+    width in pixels (`image_width`), pixel indices as the lift reads them."""
+    s = np.diag([1.0, -1.0, 1.0, 1.0])
+    f = np.diag([-1.0, 1.0, 1.0, 1.0])
+    idx = list(MIRRORED_CAMERAS)
+    k = np.array(intrinsics, dtype=np.float64)[idx]
+    k[:, 0, 2] = image_width - 1 - k[:, 0, 2]
+    return k, f @ np.asarray(veh2cam_m, dtype=np.float64)[idx] @ s
+
+
 def wrap_angle(a):
     """Wrap radians to (-pi, pi]."""
     return -((-np.asarray(a) + np.pi) % (2 * np.pi) - np.pi)

@@ -6,6 +6,7 @@ MapDataset.source(samples)
   .slice(: steps_per_epoch·B)         # whole global batches per epoch, no straddling
   .repeat(epochs)
   .map(DecodeSample)                  # PNG -> nearest resize (OpenCV), uint8
+                                      # (with data.mirror_prob: DecodeMirrored, by position)
   .batch(B / process_count)           # this process's share of a global batch ...
   [process_index :: process_count]    # ... global batch g = local batches g·P .. g·P+P-1
   .to_iter_dataset(ReadOptions(read_threads, prefetch_buffer)).mp_prefetch(workers)
@@ -21,6 +22,10 @@ depth_gt (b, 4, h, w) float32 (the true depth in metres along each feature cell'
 when they were read with a depth downsample (reader.py).
 The iterator's `get_state()`/`set_state()` is what the trainer checkpoints, so a resumed run
 sees exactly the batches it would have seen.
+
+With `data.mirror_prob` > 0 each training sample is, with that probability, seen mirrored across
+the car's axis (`mirror_arrays`); whether it is depends on the seed and its position in the run's
+order alone, so a resumed run mirrors the same samples, and a sample is drawn anew every epoch.
 """
 
 from __future__ import annotations
@@ -35,6 +40,8 @@ import numpy as np
 from jparking.config import ConfigError, DataConfig
 from jparking.data.reader import DatasetError, Sample
 from jparking.data.transforms import resize_images
+from jparking.geometry import MIRRORED_CAMERAS, mirror_rig
+from jparking.tokens import tokenize
 from jparking.sim.bev_map import NUM_CLASSES
 
 
@@ -57,6 +64,53 @@ class DecodeSample(grain.transforms.Map):
             out["bev_gt"] = read_bev_gt(s.bev_gt_path, s.name)
         if s.depth_gt_path:
             out["depth_gt"] = read_depth_gt(s.depth_gt_path, s.name)[s.depth_gt_index]
+        return out
+
+
+# stream of the mirror draws, apart from every other use of the seed
+MIRROR_STREAM = 0x6D6972
+
+
+def mirror_arrays(a: dict[str, np.ndarray], s: Sample, cfg: DataConfig) -> dict[str, np.ndarray]:
+    """Sample `s`'s decoded arrays `a` as the mirrored world (y -> −y) would show them: each
+    camera's image flipped left-right and left and right swapped (`geometry.MIRRORED_CAMERAS`),
+    the rig as `geometry.mirror_rig` mirrors it, the target's y and heading negated, the
+    waypoints' y negated and re-tokenised, the progress tokens of the negated progress (a left
+    task is a right one mirrored), depth labels flipped with their cameras, BEV labels flipped
+    across the grid's y axis (symmetric about the car's axis: checked by the config)."""
+    cams = list(MIRRORED_CAMERAS)
+    out = dict(a)
+    out["images"] = np.ascontiguousarray(a["images"][cams, :, ::-1])
+    k, e = mirror_rig(a["intrinsics"], a["extrinsics"], cfg.image_size[1])
+    out["intrinsics"], out["extrinsics"] = k.astype(np.float32), e.astype(np.float32)
+    flip = np.array([1.0, -1.0], np.float32)
+    out["target"] = a["target"] * flip
+    out["target_yaw"] = np.float32(-a["target_yaw"])
+    out["points"] = a["points"] * flip
+    n, m = int(a["num_points"]), cfg.item_number
+    seq = a["tokens"].copy()  # [BOS, x1, y1, (p1,) x2, ...]: item i of waypoint j at 1 + m·j + i
+    seq[2:1 + m * n:m] = tokenize(out["points"][:n, 1], cfg.token_nums, cfg.xy_max)
+    if m == 3:
+        seq[3:1 + m * n:m] = tokenize(-s.progress[:n], cfg.token_nums, 1.0)
+    out["tokens"] = seq
+    if "depth_gt" in a:
+        out["depth_gt"] = np.ascontiguousarray(a["depth_gt"][cams, :, ::-1])
+    if "bev_gt" in a:
+        out["bev_gt"] = np.ascontiguousarray(a["bev_gt"][:, ::-1])
+    return out
+
+
+class DecodeMirrored(grain.transforms.MapWithIndex):
+    """`DecodeSample`, then `mirror_arrays` with probability `data.mirror_prob`, drawn from
+    (seed, the sample's position in the run's order)."""
+
+    def __init__(self, cfg: DataConfig, seed: int):
+        self.decode, self.cfg, self.seed = DecodeSample(cfg), cfg, int(seed)
+
+    def map_with_index(self, index: int, s: Sample) -> dict[str, np.ndarray]:
+        out = self.decode.map(s)
+        if np.random.default_rng([self.seed, MIRROR_STREAM, int(index)]).random() < self.cfg.mirror_prob:
+            out = mirror_arrays(out, s, self.cfg)
         return out
 
 
@@ -130,7 +184,8 @@ def make_dataset(samples: Sequence[Sample], cfg: DataConfig, spec: PipelineSpec,
     if shuffle:
         ds = ds.shuffle(seed=seed)
     ds = ds.slice(slice(0, spec.steps_per_epoch * spec.global_batch)).repeat(spec.epochs)
-    ds = ds.map(DecodeSample(cfg)).batch(spec.local_batch, drop_remainder=True)
+    ds = ds.map_with_index(DecodeMirrored(cfg, seed)) if cfg.mirror_prob > 0 else ds.map(DecodeSample(cfg))
+    ds = ds.batch(spec.local_batch, drop_remainder=True)
     if spec.process_count > 1:
         ds = ds.slice(slice(spec.process_index, None, spec.process_count))
     return ds

@@ -82,6 +82,7 @@ class Sample:
     bev_gt_path: str = ""  # bev_gt/NNNN.png of this frame when read with a BEV grid, else ""
     depth_gt_path: str = ""  # depth_gt/NNNN.png of this frame when read with depth_downsample, else ""
     depth_gt_index: np.ndarray | None = None  # (4, h, w) int64 flat pixels of that map (module doc)
+    progress: np.ndarray | None = None  # (P,) float32 signed progress of the waypoints (item_number 3)
 
     @property
     def name(self) -> str:
@@ -206,12 +207,14 @@ def read_task(task: Path, cfg: DataConfig, bev_grid: BevGrid | None = None,
         prog = all_prog[frames] if cfg.item_number == 3 else None
         seq = tokens.make_sequence(points, num_valid, token_nums=cfg.token_nums, xy_max=cfg.xy_max,
                                    item_number=cfg.item_number, progress_values=prog)
+        if prog is not None:  # kept beside the tokens, padded like the points
+            prog = np.concatenate([prog, np.repeat(prog[-1:], cfg.num_points - num_valid)]).astype(np.float32)
         rel = np.linalg.inv(ego)[:3, :3] @ poses[last][:3, :3]
         samples.append(Sample(str(task), j, image_paths[j], points, num_valid, seq,
                               target.astype(np.float32), intrinsics, extrinsics,
                               target_yaw=float(np.arctan2(rel[1, 0], rel[0, 0])), yaw_change_deg=change,
                               bev_gt_path=bev_paths[j], depth_gt_path=depth_paths[j],
-                              depth_gt_index=depth_index))
+                              depth_gt_index=depth_index, progress=prog))
     return samples, skips
 
 

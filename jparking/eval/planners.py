@@ -27,7 +27,7 @@ import numpy as np
 
 from jparking.config import Config, EvalConfig, SimConfig
 from jparking.errors import UserError
-from jparking.geometry import camera_matrices, load_camera_config, wrap_angle
+from jparking.geometry import MIRRORED_CAMERAS, camera_matrices, load_camera_config, mirror_rig, wrap_angle
 from jparking.sim.controller import path_directions
 
 
@@ -139,7 +139,9 @@ class ModelPlanner:
     (`eval.plan_directions` "reverse": the reference's data has reversing segments only). With
     "path" the directions are read from the path (`controller.path_directions`), and a plan
     whose de-tokenized points turn back (a cusp, which one Bézier curve through all points
-    would round off) is driven on those points themselves."""
+    would round off) is driven on those points themselves. With `eval.mirror_average` each plan
+    is the mean of the plan of the view and the mirror image of the plan of its mirror image
+    (docs/design.md §7)."""
 
     name = "model"
     needs_images = True
@@ -160,6 +162,7 @@ class ModelPlanner:
         self.intrinsics = intr.astype(np.float32)
         self.extrinsics = extr.astype(np.float32)
         self.max_curvature = 1.0 / min_turning_radius(cfg.sim)  # the car's tightest curvature (1/m)
+        self.mirrored = mirror_rig(self.intrinsics, self.extrinsics, cfg.data.image_size[1])
 
     def plan_arrays(self, images: np.ndarray, target: np.ndarray, intrinsics: np.ndarray | None = None,
                     extrinsics: np.ndarray | None = None) -> dict[str, np.ndarray]:
@@ -191,21 +194,40 @@ class ModelPlanner:
         images = np.stack([resize_images(o.images, self.cfg.data) for o in observations])
         from jparking.models.parking_model import model_target
 
-        target = model_target(self.cfg, {
-            "target": np.stack([np.asarray(o.target_ego, np.float32) for o in observations]),
-            "target_yaw": np.array([o.target_yaw_ego for o in observations], np.float32)})
-        res = self.plan_arrays(images, target)
-        plans: list[Plan | None] = []
-        for i in range(len(observations)):
-            n = int(res["num_valid"][i])
-            if n == 0:  # no waypoint: stay where we are
-                plans.append(Plan(np.zeros((1, 2)), None, np.zeros((0, 2))))
-                continue
-            raw = np.asarray(res["raw_points"][i][:n], np.float64)
-            smooth = np.asarray(res["points"][i], np.float64)
-            plans.append(model_plan(raw, smooth, np.asarray(observations[i].target_ego, np.float64), self.cfg.eval,
-                                    self.max_curvature))
-        return plans
+        point = np.stack([np.asarray(o.target_ego, np.float32) for o in observations])
+        yaw = np.array([o.target_yaw_ego for o in observations], np.float32)
+        if not self.cfg.eval.mirror_average:
+            res = self.plan_arrays(images, model_target(self.cfg, {"target": point, "target_yaw": yaw}))
+            return [self._plan_of(res, i, observations[i]) for i in range(len(observations))]
+        # the view and its mirror image in one batch: rows [0, b) as seen, [b, 2b) mirrored
+        b = len(observations)
+        flip = np.array([1.0, -1.0], np.float32)
+        both_images = np.concatenate([images, images[:, list(MIRRORED_CAMERAS), :, ::-1]])
+        both_target = model_target(self.cfg, {"target": np.concatenate([point, point * flip]),
+                                              "target_yaw": np.concatenate([yaw, -yaw])})
+        intr = np.concatenate([np.broadcast_to(m, (b, *m.shape)) for m in (self.intrinsics, self.mirrored[0])])
+        extr = np.concatenate([np.broadcast_to(m, (b, *m.shape)) for m in (self.extrinsics, self.mirrored[1])])
+        res = self.plan_arrays(both_images, both_target, intr, extr)
+        return [self._plan_of(res, i, observations[i], mirror_row=b + i) for i in range(b)]
+
+    def _plan_of(self, res: dict[str, np.ndarray], i: int, observation: Observation,
+                 mirror_row: int | None = None) -> Plan:
+        """The plan of row i of `plan_arrays`' output; with `mirror_row`, the mean of row i's
+        points and the mirror image (y -> −y) of that row's: the smoothed points index by
+        index (both curves sampled at the same parameters), the raw points over the first
+        min(n_i, n_mirror) of them."""
+        n = int(res["num_valid"][i])
+        raw = np.asarray(res["raw_points"][i][:n], np.float64)
+        smooth = np.asarray(res["points"][i], np.float64)
+        if mirror_row is not None:
+            n = min(n, int(res["num_valid"][mirror_row]))
+            flip = np.array([1.0, -1.0])
+            raw = 0.5 * (raw[:n] + np.asarray(res["raw_points"][mirror_row][:n], np.float64) * flip)
+            smooth = 0.5 * (smooth + np.asarray(res["points"][mirror_row], np.float64) * flip)
+        if n == 0:  # no waypoint: stay where we are
+            return Plan(np.zeros((1, 2)), None, np.zeros((0, 2)))
+        return model_plan(raw, smooth, np.asarray(observation.target_ego, np.float64), self.cfg.eval,
+                          self.max_curvature)
 
 
 def model_plan(raw: np.ndarray, smooth: np.ndarray, target_ego: np.ndarray, eval_cfg: EvalConfig,

@@ -115,3 +115,79 @@ def test_a_plan_beside_the_target_is_clipped_then_bent_onto_it():
     np.testing.assert_allclose(bent[0], [0.0, 0.0])
     # off (the default) leaves the clipped plan as it is
     np.testing.assert_allclose(model_plan(smooth, smooth, target, EvalConfig(), max_curvature=0.25).xy, clipped)
+
+
+def _project(k, veh2cam_m, points_ego):
+    """Pixel (u, v) and depth of ego points (P, 3) through one camera."""
+    cam = points_ego @ veh2cam_m[:3, :3].T + veh2cam_m[:3, 3]
+    uvw = cam @ k.T
+    return uvw[:, :2] / uvw[:, 2:], cam[:, 2]
+
+
+def test_the_mirrored_rig_sees_the_mirrored_world_in_flipped_images():
+    from jparking.geometry import MIRRORED_CAMERAS, REFERENCE_CAMERA_CONFIG, camera_matrices, mirror_rig
+
+    w = 96
+    k, e, _ = camera_matrices(REFERENCE_CAMERA_CONFIG, (48, w))
+    k_m, e_m = mirror_rig(k, e, w)
+    rng = np.random.default_rng(0)
+    pts = rng.uniform([-8, -8, 0], [8, 8, 2], (400, 3))
+    flip = np.array([1.0, -1.0, 1.0])
+    for c in range(4):
+        np.testing.assert_allclose(np.linalg.det(e_m[c][:3, :3]), 1.0, atol=1e-9)  # a rotation, not a reflection
+        src = MIRRORED_CAMERAS[c]
+        uv, z = _project(k[src], e[src], pts)
+        uv_m, z_m = _project(k_m[c], e_m[c], pts * flip)
+        np.testing.assert_allclose(z_m, z, atol=1e-9)
+        np.testing.assert_allclose(uv_m[:, 0], w - 1 - uv[:, 0], atol=1e-6)  # the column flipped
+        np.testing.assert_allclose(uv_m[:, 1], uv[:, 1], atol=1e-6)
+    # mirroring twice gives the rig back
+    k2, e2 = mirror_rig(k_m, e_m, w)
+    np.testing.assert_allclose(k2, k, atol=1e-12)
+    np.testing.assert_allclose(e2, e, atol=1e-12)
+
+
+def _mirror_observation(obs):
+    from jparking.eval.planners import Observation
+    from jparking.geometry import MIRRORED_CAMERAS
+
+    return Observation(obs.time_s, obs.target_ego * np.array([1.0, -1.0]),
+                       np.ascontiguousarray(obs.images[list(MIRRORED_CAMERAS), :, ::-1]), None, obs.pose,
+                       -obs.target_yaw_ego)
+
+
+def test_mirror_averaged_plans_are_mirror_symmetric():
+    """A car that sees the world mirrored, through the mirrored rig, drives the mirror image
+    of the plan: exactly, for any network, with eval.mirror_average; not without it."""
+    import jax
+
+    from jparking.config import load_config
+    from jparking.eval.planners import ModelPlanner, Observation
+    from jparking.models import init_variables
+
+    cfg = load_config("configs/tiny.yaml", ["eval.clip_plan_at_target=false"])
+    variables = init_variables(cfg, jax.random.PRNGKey(4))
+    rng = np.random.default_rng(1)
+    h, w = cfg.data.image_size
+    obs = [Observation(0.0, np.array([-4.0 - i, 3.0 - 2 * i]), rng.integers(0, 256, (4, h, w, 3), np.uint8), None,
+                       np.zeros(3), 0.3 * i) for i in range(3)]
+    mirrored = [_mirror_observation(o) for o in obs]
+    flip = np.array([1.0, -1.0])
+
+    def planners(average: bool):
+        c = cfg.replace(eval=dataclasses.replace(cfg.eval, mirror_average=average))
+        seen, other = ModelPlanner(c, variables, batch_size=8), ModelPlanner(c, variables, batch_size=8)
+        # the second car's calibration is the first's mirrored rig (and its mirror the first's)
+        other.intrinsics, other.extrinsics = seen.mirrored
+        other.mirrored = (seen.intrinsics, seen.extrinsics)
+        return seen, other
+
+    seen, other = planners(True)
+    plans, plans_m = seen.plan(obs), other.plan(mirrored)
+    for p, q in zip(plans, plans_m):
+        assert len(p.xy) > 2
+        np.testing.assert_allclose(q.xy, p.xy * flip, atol=1e-5)
+    seen, other = planners(False)
+    gaps = [np.abs(q.xy[:min(len(p.xy), len(q.xy))] - (p.xy * flip)[:min(len(p.xy), len(q.xy))]).max()
+            for p, q in zip(seen.plan(obs), other.plan(mirrored))]
+    assert max(gaps) > 1e-2  # a network on its own is not mirror-symmetric
