@@ -202,14 +202,18 @@ def main(argv=None) -> int:
     except (FileNotFoundError, UserError) as e:  # anything else is a bug: its traceback
         print(f"compare: error: {e}", file=sys.stderr)
         return 2
-    md = compare_markdown(cmp)
-    print(md)
-    if args.out:
-        out = Path(args.out)
-        out.mkdir(parents=True, exist_ok=True)
-        (out / "compare.json").write_text(json.dumps(cmp, indent=2, allow_nan=False) + "\n")
-        (out / "compare.md").write_text(md)
+    show_and_write(cmp, compare_markdown(cmp), args.out, "compare")
     return 0
+
+
+def show_and_write(result: dict, md: str, out: str | None, stem: str) -> None:
+    """Print the markdown `md`; with `out`, write <stem>.json (`result`) and <stem>.md there."""
+    print(md)
+    if out:
+        out = Path(out)
+        out.mkdir(parents=True, exist_ok=True)
+        (out / f"{stem}.json").write_text(json.dumps(result, indent=2, allow_nan=False) + "\n")
+        (out / f"{stem}.md").write_text(md)
 
 
 if __name__ == "__main__":

@@ -14,14 +14,13 @@ counts once per report. Prints the table; with --out writes pool.json and pool.m
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 from typing import Sequence
 
 from jparking.errors import UserError
 from jparking.eval.compare import (RATE_LABELS, difference_table, episodes_by_key, load_report, matched_episodes,
-                                   paired_cells)
+                                   paired_cells, show_and_write)
 from jparking.eval.metrics import RATES, wilson_interval
 
 
@@ -101,13 +100,7 @@ def main(argv=None) -> int:
     except (FileNotFoundError, UserError) as e:  # anything else is a bug: its traceback
         print(f"pool: error: {e}", file=sys.stderr)
         return 2
-    md = pool_markdown(pool)
-    print(md)
-    if args.out:
-        out = Path(args.out)
-        out.mkdir(parents=True, exist_ok=True)
-        (out / "pool.json").write_text(json.dumps(pool, indent=2, allow_nan=False) + "\n")
-        (out / "pool.md").write_text(md)
+    show_and_write(pool, pool_markdown(pool), args.out, "pool")
     return 0
 
 
