@@ -896,6 +896,19 @@ def load_config(path: str | Path | None = None, overrides: list[str] | tuple[str
     return from_dict(base, source if not overrides else f"{source} (+ overrides)")
 
 
+def command_config(ap, path: str | Path | None, overrides: list[str] | tuple[str, ...] = ()) -> Config:
+    """A command's start: its log lines set up (INFO with time and logger; absl's at WARNING, as
+    orbax logs every save step at INFO), then `load_config(path, overrides)`, a bad file or value
+    ending the command as an error of its argparse parser `ap` (usage, and the message naming
+    the field and what was expected)."""
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s: %(message)s")
+    logging.getLogger("absl").setLevel(logging.WARNING)
+    try:
+        return load_config(path, overrides)
+    except ConfigError as e:
+        ap.error(str(e))
+
+
 def save_config(cfg: Config, path: str | Path) -> None:
     Path(path).write_text(yaml.safe_dump(cfg.to_dict(), sort_keys=False))
 

@@ -25,12 +25,11 @@ from __future__ import annotations
 
 import argparse
 import json
-import logging
 import sys
 import time
 from pathlib import Path
 
-from jparking.config import ConfigError, load_config
+from jparking.config import command_config
 from jparking.errors import UserError
 
 REPO_CONFIG = Path(__file__).resolve().parents[1] / "configs" / "quickstart.yaml"
@@ -46,12 +45,7 @@ def main(argv=None) -> int:
     ap.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE")
     ap.add_argument("--no-progress", action="store_true", help="no progress bars (logs of background jobs)")
     args = ap.parse_args(argv)
-    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s: %(message)s")
-    logging.getLogger("absl").setLevel(logging.WARNING)
-    try:
-        cfg = load_config(args.config, args.set)
-    except ConfigError as e:
-        ap.error(str(e))
+    cfg = command_config(ap, args.config, args.set)
     if args.episodes is not None and args.episodes <= 0:
         ap.error(f"--episodes {args.episodes}: expected a positive number")
 

@@ -11,7 +11,6 @@ environment of TPU pods / SLURM, which jax.distributed detects), see docs/multih
 from __future__ import annotations
 
 import argparse
-import logging
 import sys
 import traceback
 
@@ -43,15 +42,10 @@ def parse_args(argv=None):
 
 def main(argv=None) -> int:
     ap, args = parse_args(argv)
-    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s: %(message)s")
-    logging.getLogger("absl").setLevel(logging.WARNING)  # orbax logs every save step at INFO
-    from jparking.config import ConfigError, load_config
+    from jparking.config import command_config
     from jparking.errors import UserError
 
-    try:
-        cfg = load_config(args.config, args.set)  # first: it holds the multi-process time-outs
-    except ConfigError as e:
-        ap.error(str(e))
+    cfg = command_config(ap, args.config, args.set)  # first: it holds the multi-process time-outs
     from jparking.train.distributed import PeerLost, exit_now, initialize
 
     initialize(args.coordinator, args.num_processes, args.process_id, auto=args.distributed,

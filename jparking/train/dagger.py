@@ -60,7 +60,7 @@ from typing import Sequence
 
 import numpy as np
 
-from jparking.config import Config, ConfigError, load_config, save_config
+from jparking.config import Config, command_config, save_config
 from jparking.errors import UserError
 
 log = logging.getLogger("jparking.dagger")
@@ -561,12 +561,7 @@ def main(argv=None) -> int:
     path = args.config or (args.workdir / "config.yaml")
     if not args.config and not Path(path).is_file():
         p.error(f"argument --config: needed for a new run ({path} does not exist)")
-    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s: %(message)s")
-    logging.getLogger("absl").setLevel(logging.WARNING)
-    try:
-        cfg = load_config(path, args.set)
-    except ConfigError as e:
-        p.error(str(e))
+    cfg = command_config(p, path, args.set)
     try:
         run_dagger(cfg, args.workdir, args.rounds, progress=not args.no_progress)
     except Interrupted as e:

@@ -135,10 +135,12 @@ def make_eval_step(cfg: Config, model: ParkingModel):
 
 
 # Settings the jitted programs do not read (where the data lies and how it is loaded, how often
-# to validate) or read as arguments (the schedule's numbers, `optim.schedule_values`): runs that
-# differ only in them share one set of programs per process, compiled once. Behaviour cloning and
-# a closed-loop learning round's fine-tuning (other data, epochs and rate) are such runs.
-_HOST_ONLY = {"data": DATA_LOADER_FIELDS, "train": ("epochs", "learning_rate", "val_every_epochs")}
+# to validate, the training seed: it sets the initial parameters, the state's key and the data
+# order, all on the host) or read as arguments (the schedule's numbers, `optim.schedule_values`):
+# runs that differ only in them share one set of programs per process, compiled once. Behaviour
+# cloning and a closed-loop learning round's fine-tuning (other data, epochs and rate), or the
+# trainings of one recipe with other seeds (`jparking.train.replicate`), are such runs.
+_HOST_ONLY = {"data": DATA_LOADER_FIELDS, "train": ("epochs", "learning_rate", "val_every_epochs", "seed")}
 
 
 @dataclasses.dataclass

@@ -82,8 +82,9 @@ def test_schedule_numbers_as_arrays_match_optax():
 
 
 def test_runs_share_the_train_step_and_keep_their_own_rate(tmp_path, small_dataset):
-    """Runs that differ only in data, epochs and learning rate run one compiled train step (a
-    closed-loop learning round's fine-tuning after behaviour cloning), each with its own rate:
+    """Runs that differ only in data, epochs, learning rate and training seed run one compiled
+    train step (a closed-loop learning round's fine-tuning after behaviour cloning, another
+    training of the recipe), each with its own rate:
     one SGD step from the same parameters and batch (momentum 0, so the update is −lr·(g + wd·θ))
     moves the parameters in proportion to the learning rate."""
     from jparking.train import trainer
@@ -98,6 +99,12 @@ def test_runs_share_the_train_step_and_keep_their_own_rate(tmp_path, small_datas
         trainer.train_and_evaluate(cfg, tmp_path / name, str(small_dataset), max_steps=1, init_from=start,
                                    progress=False)
         runs[name] = load_for_inference(tmp_path / name, "latest")[1]["params"]
+    # another training seed (a fresh network): the same compiled step, other weights
+    seeded = load_config(TINY, sets + ["train.learning_rate=1e-3", "train.seed=7"])
+    trainer.train_and_evaluate(seeded, tmp_path / "c", str(small_dataset), max_steps=1, progress=False)
+    w = [np.asarray(load_for_inference(tmp_path / r, "latest")[1]["params"]["trajectory_decoder"]["output"]["kernel"])
+         for r in ("start", "c")]
+    assert not np.allclose(w[0], w[1])
     programs = [p for key, p in trainer._PROGRAMS.items() if key[0].train.optimizer == "sgd"]
     assert len(programs) == 1 and programs[0].train_step._cache_size() == 1
     theta = [np.asarray(t, np.float64) for t in jax.tree.leaves(load_for_inference(tmp_path / "start", "latest")[1]["params"])]
