@@ -2,7 +2,7 @@
 
     python -m jparking.train.replicate --config configs/quickstart.yaml --workdir runs/recipe \\
         --seeds 16 31 37 [--episodes 150] [--split val|test] [--seed S] [--blind-check sky|blank|none] \\
-        [--set section.key=value ...] [--no-progress]
+        [--against OTHER_WORKDIR] [--set section.key=value ...] [--no-progress]
 
 Two trainings of one config that differ only in `train.seed` (or in the float rounding of
 another CPU) can park at rates 20 points apart, so one training says little about a recipe
@@ -15,7 +15,9 @@ worlds for comparing recipes without touching the held-out ones, or `--split tes
 held-out worlds of the figures to report. It writes `<workdir>/replicate.json` and
 `replicate.md`: one row per training, the rates pooled over every episode of every training
 (`jparking.eval.pool`), and the mean PSR over trainings with its 95% interval from the spread
-between them (docs/metrics.md, "Across trainings").
+between them (docs/metrics.md, "Across trainings"); with `--against OTHER` (another recipe's
+workdir, evaluated on the same episodes) also this recipe − that one, the difference of the
+means with Welch's interval.
 
 Every stage resumes: a training continues where it stopped, and an evaluation is redone only
 when its checkpoint or a closed-loop setting changed. The trainings of one process share their
@@ -70,6 +72,61 @@ def across_trainings(values: Sequence[float]) -> dict:
         sd = math.sqrt(sum((v - mean) ** 2 for v in values) / (n - 1))
         half = float(t.ppf(0.975, n - 1)) * sd / math.sqrt(n)
         out.update(sd=sd, ci=[mean - half, mean + half])
+    return out
+
+
+def difference_of_means(a: Sequence[float], b: Sequence[float]) -> dict:
+    """Mean of b − mean of a, two recipes' figures over their trainings, with Welch's 95%
+    interval: d ± t(0.975, ν)·√(s_a²/n_a + s_b²/n_b), ν = (s_a²/n_a + s_b²/n_b)² /
+    ((s_a²/n_a)²/(n_a − 1) + (s_b²/n_b)²/(n_b − 1)); no interval unless both have two trainings
+    or more (and some spread)."""
+    ma, mb = across_trainings(a), across_trainings(b)
+    out = {"diff": mb["mean"] - ma["mean"], "ci": None, "df": None, "trainings": [len(a), len(b)]}
+    if ma["sd"] is None or mb["sd"] is None:
+        return out
+    va, vb = ma["sd"] ** 2 / len(a), mb["sd"] ** 2 / len(b)
+    if va + vb == 0:
+        return out
+    from scipy.stats import t
+
+    df = (va + vb) ** 2 / (va ** 2 / (len(a) - 1) + vb ** 2 / (len(b) - 1))
+    half = float(t.ppf(0.975, df)) * math.sqrt(va + vb)
+    out.update(ci=[out["diff"] - half, out["diff"] + half], df=df)
+    return out
+
+
+def load_replicate(path: str | Path) -> dict:
+    """Another recipe's replicate.json (or its workdir), checked for what a comparison reads."""
+    p = Path(path)
+    p = p / "replicate.json" if p.is_dir() else p
+    if not p.is_file():
+        raise FileNotFoundError(f"--against {path}: no replicate.json there (run this command for that recipe first)")
+    expected = "expected an object with trainings (each with train_seed and psr), split, seed and episodes"
+    try:
+        rep = json.loads(p.read_text())
+    except json.JSONDecodeError as e:
+        raise UserError(f"--against {p}: not JSON ({e}); {expected}") from None
+    ok = isinstance(rep, dict) and all(k in rep for k in ("trainings", "split", "seed", "episodes"))
+    if not ok or not all(isinstance(r, dict) and isinstance(r.get("psr"), (int, float)) and "train_seed" in r
+                         for r in rep["trainings"]):
+        raise UserError(f"--against {p}: not a replicate.json; {expected}")
+    return rep
+
+
+def against(rep: dict, other: dict, other_path: str) -> dict:
+    """This recipe − the other, for PSR (and blind PSR and sighted − blind when both have them),
+    by `difference_of_means`; refused unless both were evaluated on the same episodes."""
+    for field in ("split", "seed", "episodes"):
+        if rep[field] != other[field]:
+            raise UserError(f"--against {other_path}: evaluated with {field} {other[field]!r}, this recipe with "
+                            f"{rep[field]!r}: expected the same episodes")
+    out = {"other": other_path}
+    for name, key in (("psr", "psr"), ("blind_psr", "blind_psr")):
+        if all(key in r for r in rep["trainings"] + other["trainings"]):
+            out[name] = difference_of_means([r[key] for r in other["trainings"]], [r[key] for r in rep["trainings"]])
+    if "blind_psr" in out:
+        out["sighted_minus_blind"] = difference_of_means(
+            [r["psr"] - r["blind_psr"] for r in other["trainings"]], [r["psr"] - r["blind_psr"] for r in rep["trainings"]])
     return out
 
 
@@ -158,6 +215,13 @@ def _mean(m: dict) -> str:
     return f"{m['mean']:.1f} [{m['ci'][0]:.1f}, {m['ci'][1]:.1f}] (sd {m['sd']:.1f} between trainings)"
 
 
+def _diff(d: dict) -> str:
+    n = f"{d['trainings'][1]} against {d['trainings'][0]} trainings"
+    if d["ci"] is None:
+        return f"{d['diff']:+.1f} points ({n}: no interval)"
+    return f"{d['diff']:+.1f} points [{d['ci'][0]:+.1f}, {d['ci'][1]:+.1f}] ({n}, Welch, {d['df']:.1f} d.f.)"
+
+
 def replicate_markdown(rep: dict) -> str:
     from jparking.eval.pool import pool_markdown
 
@@ -179,8 +243,13 @@ def replicate_markdown(rep: dict) -> str:
         lines += [f"- blind PSR: {_mean(rep['blind_psr'])}",
                   f"- sighted − blind: {_mean(rep['sighted_minus_blind'])}"]
     lines += ["", "Mean over trainings with its 95% t interval from the spread between them (docs/metrics.md, "
-              "\"Across trainings\"): what another training of the recipe is expected to give on such episodes.",
-              "", pool_markdown(rep["pooled"]).replace("# ", "## ", 1)]
+              "\"Across trainings\"): what another training of the recipe is expected to give on such episodes.", ""]
+    if "against" in rep:
+        a = rep["against"]
+        lines += [f"## This recipe − {a['other']}", "", *[f"- {label}: {_diff(a[k])}" for k, label in
+                  (("psr", "PSR"), ("blind_psr", "blind PSR"), ("sighted_minus_blind", "sighted − blind")) if k in a],
+                  "", "Difference of the means over trainings with Welch's 95% interval (docs/metrics.md).", ""]
+    lines += [pool_markdown(rep["pooled"]).replace("# ", "## ", 1)]
     return "\n".join(lines)
 
 
@@ -196,6 +265,9 @@ def main(argv=None) -> int:
     ap.add_argument("--seed", type=int, help="seed of the first evaluation world (default: eval.seed)")
     ap.add_argument("--blind-check", default="sky", choices=("sky", "blank", "none"),
                     help="also run every episode with the cameras ablated (default: sky; none: skip)")
+    ap.add_argument("--against", metavar="DIR",
+                    help="another recipe's workdir (or its replicate.json), evaluated on the same episodes: "
+                         "adds this recipe − that one, the difference of the means over trainings")
     ap.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE")
     ap.add_argument("--no-progress", action="store_true")
     args = ap.parse_args(argv)
@@ -204,8 +276,11 @@ def main(argv=None) -> int:
     from jparking.train.trainer import NonFiniteLoss
 
     try:
+        other = load_replicate(args.against) if args.against else None  # a bad path: before any training
         rep = replicate(cfg, args.workdir, args.seeds, args.episodes, args.split, args.seed,
                         None if args.blind_check == "none" else args.blind_check, progress=not args.no_progress)
+        if other is not None:
+            rep["against"] = against(rep, other, args.against)
     except Interrupted as e:
         print(f"replicate: {e}", file=sys.stderr)
         return 1

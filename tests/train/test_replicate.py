@@ -105,6 +105,10 @@ def test_two_trainings_on_one_dataset_evaluated_pooled_and_resumed(tmp_path, cap
     assert replicate.main(_args(wd, "--seeds", "1", "2")) == 0
     assert [f.stat().st_mtime_ns for f in files] == stamps
     assert json.loads((wd / "replicate.json").read_text())["trainings"] == rep["trainings"]
+    # against itself: the same episodes, no difference
+    assert replicate.main(_args(wd, "--seeds", "1", "2", "--against", str(wd))) == 0
+    assert json.loads((wd / "replicate.json").read_text())["against"]["psr"]["diff"] == pytest.approx(0.0)
+    assert [f.stat().st_mtime_ns for f in files] == stamps
 
 
 def test_bad_arguments_are_named(tmp_path, capsys):
@@ -115,6 +119,8 @@ def test_bad_arguments_are_named(tmp_path, capsys):
     assert "dagger.eval_seed" in capsys.readouterr().err
     assert replicate.main(_args(wd, "--seeds", "3", "--episodes", "0")) == 2
     assert "--episodes 0" in capsys.readouterr().err
+    assert replicate.main(_args(wd, "--seeds", "3", "--against", str(tmp_path / "none"))) == 2
+    assert "--against" in capsys.readouterr().err
     assert not (wd / "data").exists()  # refused before anything was generated
 
 
@@ -125,3 +131,30 @@ def test_across_trainings_by_hand():
     assert m["mean"] == pytest.approx(70.0) and m["sd"] == pytest.approx(10.0)
     assert m["ci"] == pytest.approx([70 - t * 10 / math.sqrt(3), 70 + t * 10 / math.sqrt(3)])
     assert replicate.across_trainings([55.0]) == {"trainings": 1, "mean": 55.0, "sd": None, "ci": None}
+
+
+def test_two_recipes_compared_by_hand(tmp_path):
+    # two trainings each, equal spreads: Welch's degrees of freedom are (2v)² / (v² + v²) = 2
+    d = replicate.difference_of_means([60.0, 70.0], [75.0, 85.0])
+    t = 0.95 / math.sqrt(2 * 0.975 * 0.025)  # t(0.975, 2), as above
+    se = math.sqrt(50.0 / 2 + 50.0 / 2)
+    assert d["diff"] == pytest.approx(15.0) and d["df"] == pytest.approx(2.0)
+    assert d["ci"] == pytest.approx([15.0 - t * se, 15.0 + t * se])
+    assert replicate.difference_of_means([60.0], [75.0, 85.0])["ci"] is None  # one training: no spread
+
+    def rep(psrs, blinds, **kw):
+        return {"split": "val", "seed": 5, "episodes": 150, **kw,
+                "trainings": [{"train_seed": i, "psr": p, "blind_psr": b} for i, (p, b) in enumerate(zip(psrs, blinds))]}
+
+    out = replicate.against(rep([75.0, 85.0], [70.0, 70.0]), rep([60.0, 70.0], [50.0, 50.0]), "A")
+    assert out["psr"]["diff"] == pytest.approx(15.0) and out["blind_psr"]["diff"] == pytest.approx(20.0)
+    # sighted − blind: this recipe's 5, 15 against the other's 10, 20
+    assert out["sighted_minus_blind"]["diff"] == pytest.approx(-5.0)
+    with pytest.raises(replicate.UserError, match="seed 7"):
+        replicate.against(rep([75.0], [70.0]), rep([60.0], [50.0], seed=7), "A")
+    bad = tmp_path / "replicate.json"
+    bad.write_text(json.dumps({"split": "val", "trainings": []}))
+    with pytest.raises(replicate.UserError, match="not a replicate.json"):
+        replicate.load_replicate(tmp_path)
+    with pytest.raises(FileNotFoundError, match="--against"):
+        replicate.load_replicate(tmp_path / "nothing")
