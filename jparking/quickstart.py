@@ -24,7 +24,6 @@ The evaluation runs every held-out episode twice, sighted and with the cameras a
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import time
 from pathlib import Path
@@ -50,6 +49,7 @@ def main(argv=None) -> int:
         ap.error(f"--episodes {args.episodes}: expected a positive number")
 
     from jparking.eval import run_evaluation
+    from jparking.eval.report import current_report
     from jparking.train.checkpoint import load_for_inference
     from jparking.train.dagger import Interrupted, best_round, eval_stamp, round_checkpoint, round_dir, run_dagger
     from jparking.train.trainer import NonFiniteLoss
@@ -81,9 +81,8 @@ def main(argv=None) -> int:
     # redone when the checkpoint or a closed-loop setting (eval.*, --episodes, --blind-check) changed
     stamp = {"checkpoint": str(step_dir), "episodes": args.episodes or cfg.eval.episodes, "blind_check": blind_check,
              "eval": eval_stamp(cfg, "eval")}
-    done = out / "report.json"
-    if done.is_file() and json.loads(done.read_text()).get("meta", {}).get("quickstart") == stamp:
-        print(f"[3/3 evaluate] up to date: {done}")
+    if current_report(out, "quickstart", stamp) is not None:
+        print(f"[3/3 evaluate] up to date: {out / 'report.json'}")
     else:
         print(f"[3/3 evaluate] closed loop on held-out worlds, checkpoint {run.name}/{step_dir.name}", flush=True)
         # the round's network, this command's closed-loop settings

@@ -35,6 +35,17 @@ COLUMNS = (("psr", "PSR (%)", 1), ("nsr", "NSR (%)", 1), ("pvr", "PVR (%)", 1),
            ("aps", "APS", 1), ("episodes", "Episodes", 0))
 
 
+def current_report(out_dir: str | Path, key: str, stamp: dict) -> dict | None:
+    """`out_dir`/report.json when its meta[`key`] equals `stamp` (the checkpoint and closed-loop
+    settings a command evaluates with), else None: the command evaluates again. The quickstart and
+    train.replicate stamp their reports this way, so a resumed command redoes only what changed."""
+    done = Path(out_dir) / "report.json"
+    if not done.is_file():
+        return None
+    report = json.loads(done.read_text())
+    return report if report.get("meta", {}).get(key) == stamp else None
+
+
 def _clean(x):
     """NaN/inf -> None and numpy scalars -> Python, recursively (strict JSON)."""
     if isinstance(x, dict):

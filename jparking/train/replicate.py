@@ -121,9 +121,9 @@ def against(rep: dict, other: dict, other_path: str) -> dict:
             raise UserError(f"--against {other_path}: evaluated with {field} {other[field]!r}, this recipe with "
                             f"{rep[field]!r}: expected the same episodes")
     out = {"other": other_path}
-    for name, key in (("psr", "psr"), ("blind_psr", "blind_psr")):
+    for key in ("psr", "blind_psr"):
         if all(key in r for r in rep["trainings"] + other["trainings"]):
-            out[name] = difference_of_means([r[key] for r in other["trainings"]], [r[key] for r in rep["trainings"]])
+            out[key] = difference_of_means([r[key] for r in other["trainings"]], [r[key] for r in rep["trainings"]])
     if "blind_psr" in out:
         out["sighted_minus_blind"] = difference_of_means(
             [r["psr"] - r["blind_psr"] for r in other["trainings"]], [r["psr"] - r["blind_psr"] for r in rep["trainings"]])
@@ -149,6 +149,7 @@ def evaluate_training(cfg: Config, workdir: Path, records: Sequence[dict], episo
     """The report of a training's chosen round on the command's episodes, made again only when
     the checkpoint or a closed-loop setting changed (as the quickstart's)."""
     from jparking.eval import run_evaluation
+    from jparking.eval.report import current_report
     from jparking.train.checkpoint import load_for_inference
     from jparking.train.dagger import best_round, eval_stamp, round_checkpoint, round_dir
 
@@ -157,11 +158,9 @@ def evaluate_training(cfg: Config, workdir: Path, records: Sequence[dict], episo
     out = workdir / f"eval_{split}"
     stamp = {"checkpoint": str(step_dir), "episodes": episodes, "split": split, "seed": seed,
              "blind_check": blind_check, "eval": eval_stamp(cfg, "eval")}
-    done = out / "report.json"
-    if done.is_file():
-        report = json.loads(done.read_text())
-        if report.get("meta", {}).get("replicate") == stamp:
-            return report
+    report = current_report(out, "replicate", stamp)
+    if report is not None:
+        return report
     saved, variables = load_for_inference(round_dir(workdir, best), str(step_dir))
     return run_evaluation(saved.replace(eval=cfg.eval), "model", variables, out, episodes=episodes, seed=seed,
                           split=split, checkpoint=str(step_dir), gif_episodes=0, progress=progress,

@@ -13,7 +13,7 @@ from jparking.config import load_config
 from jparking.eval import cli as evaluate
 from jparking.eval.closed_loop import EpisodeSpec, make_episodes, run_episodes
 from jparking.eval.planners import ExpertPlanner, StraightLinePlanner
-from jparking.eval.report import build_report, markdown, write_report
+from jparking.eval.report import build_report, current_report, markdown, write_report
 from jparking.sim.scene import generate_scene
 from tests._datasets import write_small_dataset
 
@@ -66,6 +66,21 @@ def test_report_files_from_hand_run_episodes(tmp_path):
     assert rep["overall"]["ape_m"] is None and rep["overall"]["nsr"] == 100.0
     assert "no_slot" in json.dumps(rep["episodes"])
     assert markdown(rep).count("\n| ") >= 3
+
+
+def test_a_stamped_report_is_current_only_for_its_own_stamp(tmp_path):
+    cfg = load_config(TINY)
+    scene = generate_scene(cfg.eval.seed, "A", cfg.sim)
+    specs = [EpisodeSpec(0, "A", 0, scene_seed=cfg.eval.seed, start=(scene.target.center[0] + 5.0, 0.0, 0.0))]
+    results = run_episodes(specs, StraightLinePlanner(length=2.0), cfg)
+    stamp = {"checkpoint": "/w/round_01/checkpoints/best/7", "episodes": 1, "eval": {"seed": 3}}
+    assert current_report(tmp_path, "quickstart", stamp) is None  # nothing written yet
+    write_report(build_report(results, cfg, {"planner": "straight", "quickstart": stamp}), results, cfg, tmp_path)
+    got = current_report(tmp_path, "quickstart", json.loads(json.dumps(stamp)))
+    assert got is not None and got["episodes"][0]["outcome"] == "no_slot"
+    assert current_report(tmp_path, "replicate", stamp) is None  # another command's stamp
+    for changed in ({**stamp, "episodes": 2}, {**stamp, "eval": {"seed": 4}}, {**stamp, "checkpoint": "/w/other"}):
+        assert current_report(tmp_path, "quickstart", changed) is None
 
 
 def test_report_with_a_blind_run_has_its_figures_and_the_paired_difference():
