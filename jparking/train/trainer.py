@@ -105,7 +105,7 @@ def make_train_step(cfg: Config, model: ParkingModel):
         updates, opt_state = tx.update(grads, state.opt_state, state.params)
         params = optax.apply_updates(state.params, updates)
         # the updated parameters' norm: finite exactly when they all are (checked before a save)
-        metrics = {**terms, "grad_norm": optax.global_norm(grads), "param_norm": optax.global_norm(params)}
+        metrics = {**terms, "grad_norm": optax.tree.norm(grads), "param_norm": optax.tree.norm(params)}
         return state.replace(step=state.step + 1, params=params, batch_stats=batch_stats,
                              opt_state=opt_state, ema=update_ema(cfg, state, params)), metrics
 
