@@ -104,6 +104,10 @@ eval:
   # off here. Measured on two checkpoints (docs/dagger.md): -9.7 points [-15.4, -3.8] over 300
   # validation-split episodes, more askew stops. To try it:
   # mirror_average: true
+  # Beam search instead of greedy decoding (docs/design.md §4.8): off here. Measured on two
+  # checkpoints (docs/dagger.md, "Beam search instead of greedy decoding"), 4 beams: -39.3
+  # points [-45.1, -33.1] over 300 validation-split episodes. To try it:
+  # beam_width: 4
 dagger:
   # One DAgger round after the behaviour-cloning run (docs/dagger.md): 30 roll-outs on
   # training-split worlds, up to 3 oracle-labelled states each, 2 epochs over the aggregate at

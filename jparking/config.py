@@ -559,10 +559,15 @@ class EvalConfig:
     # (docs/design.md §7): a bias of the network towards one side cancels. Twice the network
     # calls per re-plan.
     mirror_average: bool = False
+    # Decode each plan's tokens by beam search with this many beams (1: greedy, the reference):
+    # the plan returned is the beam of highest summed token log-probability divided by its
+    # length^beam_length_alpha (docs/design.md §4.8).
+    beam_width: int = 1
+    beam_length_alpha: float = 1.0
 
     def __post_init__(self):
-        _positive(self, "episodes", "trajectory_pub_frequency", "target_speed", "timeout_s", "workers")
-        _nonnegative(self, "bend_plan_to_target")
+        _positive(self, "episodes", "trajectory_pub_frequency", "target_speed", "timeout_s", "workers", "beam_width")
+        _nonnegative(self, "bend_plan_to_target", "beam_length_alpha")
         _in(self, "plan_directions", ("reverse", "path"))
 
 

@@ -154,7 +154,7 @@ class ModelPlanner:
 
         self.cfg = cfg
         self.batch_size = max(int(batch_size), 1)
-        self._plan = make_plan_fn(cfg)
+        self._plan = make_plan_fn(cfg, beam_width=cfg.eval.beam_width, beam_length_alpha=cfg.eval.beam_length_alpha)
         self.variables = jax.tree_util.tree_map(jax.numpy.asarray, variables)
         # the rig the network is told: the calibration, which is the rendered rig unless given
         told = cfg.eval.calibration or cfg.sim.camera_config

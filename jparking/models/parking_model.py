@@ -265,6 +265,15 @@ def greedy_decode(variables, cfg: Config, memory: jax.Array, use_cache: bool = T
                              use_cache=use_cache, return_logits=return_logits)
 
 
+def beam_decode(variables, cfg: Config, memory: jax.Array, beam_width: int, length_alpha: float = 1.0) -> DecodeResult:
+    """Beam search over the trajectory tokens from decoder memory (B, S, E) with the KV cache
+    (`trajectory_decoder.beam_decode`); `variables` is the whole model's; jit-able."""
+    d = cfg.data
+    return _td.beam_decode(TrajectoryDecoder(**decoder_fields(cfg)), variables["params"]["trajectory_decoder"],
+                           memory, bos=d.bos, eos=d.eos, max_tokens=d.item_number * d.num_points,
+                           beam_width=beam_width, length_alpha=length_alpha)
+
+
 def tokens_to_points(tokens_bt: jax.Array, cfg: Config) -> tuple[jax.Array, jax.Array]:
     """Greedy tokens (B, item_number·P) → (points (B, P, 2) metres, num_valid (B,)): cut at the first
     special token (EOS, or a stray BOS/PAD) to whole points; rows past num_valid repeat the last
@@ -313,8 +322,12 @@ def headings(points_bp2: jax.Array) -> jax.Array:
     return jnp.where(flat, 0.0, jnp.arctan2(-ty, -tx)).astype(jnp.float32)
 
 
-def make_plan_fn(cfg: Config, use_cache: bool = True):
+def make_plan_fn(cfg: Config, use_cache: bool = True, beam_width: int = 1, beam_length_alpha: float = 1.0):
     """A jitted `plan(variables, images, intrinsics, extrinsics, target) -> PlanOutput` (eval mode).
+
+    `beam_width` > 1 decodes the tokens by beam search (`trajectory_decoder.beam_decode`, with the
+    KV cache, final scores divided by length^`beam_length_alpha`) instead of greedily; the
+    closed-loop planner passes `eval.beam_width` and `eval.beam_length_alpha`.
 
     `target` is (B, 2) ego metres, or (B, 3) with the parked heading for `target_shape: oriented`.
     One function per network (cfg.model and the token settings of cfg.data) and process: the
@@ -323,9 +336,9 @@ def make_plan_fn(cfg: Config, use_cache: bool = True):
     # the network reads cfg.model and cfg.data only; where the data lies and how it is loaded
     # change nothing it computes
     key = (cfg.model, dataclasses.replace(cfg.data, **{k: getattr(DataConfig, k) for k in DATA_LOADER_FIELDS}),
-           use_cache)
+           use_cache, int(beam_width), float(beam_length_alpha))
     if key not in _PLAN_FNS:
-        _PLAN_FNS[key] = _plan_fn(cfg, use_cache)
+        _PLAN_FNS[key] = _plan_fn(cfg, *key[2:])
         while len(_PLAN_FNS) > 8:
             _PLAN_FNS.pop(next(iter(_PLAN_FNS)))
     return _PLAN_FNS[key]
@@ -334,7 +347,7 @@ def make_plan_fn(cfg: Config, use_cache: bool = True):
 _PLAN_FNS: dict = {}
 
 
-def _plan_fn(cfg: Config, use_cache: bool):
+def _plan_fn(cfg: Config, use_cache: bool, beam_width: int, beam_length_alpha: float):
     model = ParkingModel(cfg)
     p = cfg.data.num_points
 
@@ -347,7 +360,10 @@ def _plan_fn(cfg: Config, use_cache: bool):
             num_valid = jnp.full((b,), p, jnp.int32)
         else:
             memory = memory_from_fused(fused, cfg.model.memory_layout)
-            tokens = greedy_decode(variables, cfg, memory, use_cache, return_logits=False).tokens
+            if beam_width > 1:
+                tokens = beam_decode(variables, cfg, memory, beam_width, beam_length_alpha).tokens
+            else:
+                tokens = greedy_decode(variables, cfg, memory, use_cache, return_logits=False).tokens
             raw, num_valid = tokens_to_points(tokens, cfg)
         smooth = bezier_smooth(raw.astype(jnp.float32), num_valid)
         return PlanOutput(tokens, raw.astype(jnp.float32), num_valid, smooth, headings(smooth))

@@ -1,4 +1,4 @@
-"""Autoregressive trajectory-token decoder and its greedy decoding loop (docs/design.md §4.6–4.8).
+"""Autoregressive trajectory-token decoder and its greedy and beam decoding loops (docs/design.md §4.6–4.8).
 
 Axis legend: B batch, T tokens, S memory tokens, E width (`tf_de_dim`), V vocabulary,
 T_max = the positional-embedding length (seq_len − 1 = 62 for the defaults).
@@ -16,6 +16,8 @@ tokens at `cache.index`. Pass `memory=None` once the cache holds the memory's ke
 `greedy_decode` runs greedy argmax decoding as one `lax.while_loop` that stops when every row
 has emitted EOS or `max_tokens` are out; with `use_cache=False` it re-runs the whole padded
 sequence at every step, exactly as the reference does, for checks and benchmarks.
+`beam_decode` keeps the `beam_width` most probable sequences instead of one (an option of the
+closed-loop planner, `eval.beam_width`; the reference decodes greedily).
 
 Parameter names: torch `trajectory_decoder.embedding.weight` ↔ flax
 `trajectory_decoder/embedding/embedding`; `pos_embed` (1, 62, E) ↔ `pos_embed`;
@@ -149,3 +151,50 @@ def greedy_decode(decoder: TrajectoryDecoder, params, memory_bse: jax.Array, *, 
         state = (jnp.zeros((), jnp.int32), seq0, tokens0, logits0, done0)
         step, _, tokens, logits, _ = jax.lax.while_loop(cond, body, state)
     return DecodeResult(tokens, logits if return_logits else None, step)
+
+
+def beam_decode(decoder: TrajectoryDecoder, params, memory_bse: jax.Array, *, bos: int, eos: int,
+                max_tokens: int, beam_width: int, length_alpha: float = 1.0) -> DecodeResult:
+    """Beam search from [BOS] with the KV cache, in one `lax.while_loop`: each row keeps the
+    `beam_width` token sequences of highest summed log-probability; a sequence that has emitted
+    EOS continues with PAD at no cost. At the end (every beam ended, or `max_tokens` out) each
+    row returns the sequence of highest score / length^`length_alpha` (length: tokens up to and
+    including EOS), so that a plan is not preferred for ending early. `beam_width` 1 is greedy
+    decoding. Jit-able; `logits` is None."""
+    b, k = memory_bse.shape[0], int(beam_width)
+    if k < 1:
+        raise ValueError(f"beam_width = {beam_width}: expected at least 1")
+    pad, v = decoder.pad, decoder.vocab_size
+    variables = {"params": params}
+    rows = b * k
+    memory = jnp.repeat(memory_bse, k, axis=0)  # row r = (batch r // k, beam r % k)
+    first, cache = decoder.apply(variables, jnp.full((rows, 1), bos, jnp.int32), memory, decoder.init_cache(rows))
+    # only beam 0 is live at the start, so the first step draws its k best tokens from one beam
+    score0 = jnp.where(jnp.arange(k)[None, :] == 0, 0.0, -jnp.inf) * jnp.ones((b, 1))
+    state0 = (jnp.zeros((), jnp.int32), cache, first[:, 0], jnp.full((b, k, max_tokens), pad, jnp.int32),
+              score0.astype(jnp.float32), jnp.zeros((b, k), bool), jnp.zeros((b, k), jnp.int32))
+
+    def cond(state):
+        return (state[0] < max_tokens) & ~jnp.all(state[5])
+
+    def body(state):
+        step, cache, last, tokens, score, done, length = state
+        logp = jax.nn.log_softmax(last.reshape(b, k, v), axis=-1)
+        ended = jnp.where(jnp.arange(v) == pad, 0.0, -jnp.inf)  # an ended beam only pads
+        logp = jnp.where(done[..., None], ended, logp)
+        best, flat = jax.lax.top_k((score[..., None] + logp).reshape(b, k * v), k)
+        parent, tok = flat // v, (flat % v).astype(jnp.int32)
+        pick = lambda a: jnp.take_along_axis(a, parent.reshape((b, k) + (1,) * (a.ndim - 2)), axis=1)
+        tokens = jax.lax.dynamic_update_slice_in_dim(pick(tokens), tok[..., None], step, axis=2)
+        was_done = pick(done)
+        length = pick(length) + (~was_done).astype(jnp.int32)
+        done = was_done | (tok == eos)
+        src = (jnp.arange(b)[:, None] * k + parent).reshape(rows)
+        cache = jax.tree_util.tree_map(lambda a: a[src] if a.ndim else a, cache)
+        nxt, cache = decoder.apply(variables, tok.reshape(rows, 1), None, cache)
+        return step + 1, cache, nxt[:, 0], tokens, best, done, length
+
+    step, _, _, tokens, score, _, length = jax.lax.while_loop(cond, body, state0)
+    ranked = score / jnp.maximum(length, 1).astype(jnp.float32) ** length_alpha
+    chosen = jnp.argmax(ranked, axis=1)
+    return DecodeResult(jnp.take_along_axis(tokens, chosen[:, None, None], axis=1)[:, 0], None, step)
