@@ -60,8 +60,9 @@ model:
   # sighted, 76.0% blind); with this square target the policy leans on its cameras harder (50.0%
   # sighted, 34.0% blind; 47.3 / 34.7 with three times the lots) but parked no better; with this
   # file's 2-Hz recipe 61.3% on the validation split against 79.3% without it; on top of this
-  # file's depth supervision, two trainings parked 59.3 and 83.3% there (mean 71.3, as often
-  # blind; this file's five trainings: mean 66.9): not told apart yet. To try it:
+  # file's depth supervision, five trainings on one machine parked 65.9% there on average against
+  # this file's 60.0 (five trainings; +5.8 points [-2.3, +13.9] between the means), and collided
+  # as often blind as sighted: not told apart. To try it:
   # bev_seg_head: true           (and train.bev_seg_weight below)
 train:
   epochs: 6
