@@ -170,7 +170,8 @@ def beam_decode(decoder: TrajectoryDecoder, params, memory_bse: jax.Array, *, bo
     memory = jnp.repeat(memory_bse, k, axis=0)  # row r = (batch r // k, beam r % k)
     first, cache = decoder.apply(variables, jnp.full((rows, 1), bos, jnp.int32), memory, decoder.init_cache(rows))
     # only beam 0 is live at the start, so the first step draws its k best tokens from one beam
-    score0 = jnp.where(jnp.arange(k)[None, :] == 0, 0.0, -jnp.inf) * jnp.ones((b, 1))
+    score0 = jnp.broadcast_to(jnp.where(jnp.arange(k) == 0, 0.0, -jnp.inf), (b, k))
+    ended = jnp.where(jnp.arange(v) == pad, 0.0, -jnp.inf)  # an ended beam only pads
     state0 = (jnp.zeros((), jnp.int32), cache, first[:, 0], jnp.full((b, k, max_tokens), pad, jnp.int32),
               score0.astype(jnp.float32), jnp.zeros((b, k), bool), jnp.zeros((b, k), jnp.int32))
 
@@ -180,7 +181,6 @@ def beam_decode(decoder: TrajectoryDecoder, params, memory_bse: jax.Array, *, bo
     def body(state):
         step, cache, last, tokens, score, done, length = state
         logp = jax.nn.log_softmax(last.reshape(b, k, v), axis=-1)
-        ended = jnp.where(jnp.arange(v) == pad, 0.0, -jnp.inf)  # an ended beam only pads
         logp = jnp.where(done[..., None], ended, logp)
         best, flat = jax.lax.top_k((score[..., None] + logp).reshape(b, k * v), k)
         parent, tok = flat // v, (flat % v).astype(jnp.int32)
@@ -190,7 +190,9 @@ def beam_decode(decoder: TrajectoryDecoder, params, memory_bse: jax.Array, *, bo
         length = pick(length) + (~was_done).astype(jnp.int32)
         done = was_done | (tok == eos)
         src = (jnp.arange(b)[:, None] * k + parent).reshape(rows)
-        cache = jax.tree_util.tree_map(lambda a: a[src] if a.ndim else a, cache)
+        # the beams of a row share its memory, so only the self-attention state follows the parents
+        cache = cache.replace(self_k=tuple(a[src] for a in cache.self_k), self_v=tuple(a[src] for a in cache.self_v),
+                              key_valid=cache.key_valid[src])
         nxt, cache = decoder.apply(variables, tok.reshape(rows, 1), None, cache)
         return step + 1, cache, nxt[:, 0], tokens, best, done, length
 
