@@ -41,7 +41,8 @@ class ConfigError(UserError):
 
 # DataConfig fields that say where the data lies and how it is loaded: no jitted program reads
 # them (programs cached by config ignore them).
-DATA_LOADER_FIELDS = ("data_dir", "num_workers", "prefetch_buffer", "read_threads", "on_bad_sample", "mirror_prob")
+DATA_LOADER_FIELDS = ("data_dir", "num_workers", "prefetch_buffer", "read_threads", "on_bad_sample", "mirror_prob",
+                      "color_jitter")
 
 
 @dataclass(frozen=True)
@@ -95,6 +96,11 @@ class DataConfig:
     # waypoints, progress sign, depth and BEV labels mirrored with them; docs/design.md §5),
     # drawn anew for every sample of every epoch from (train.seed, its position in the run).
     mirror_prob: float = 0.0
+    # Training only: photometric jitter strength j in [0, 1). Each camera image of a sample has
+    # its brightness, contrast and saturation scaled by factors drawn uniformly from
+    # [1 - j, 1 + j] (docs/design.md §5), drawn like the mirror from (train.seed, its position).
+    # 0: off (the reference's recipe has no augmentation).
+    color_jitter: float = 0.0
 
     def __post_init__(self):
         for name in ("train_split", "val_split"):
@@ -109,6 +115,8 @@ class DataConfig:
         _in(self, "item_number", (2, 3))
         if not 0.0 <= self.mirror_prob <= 1.0:
             _fail(self, "mirror_prob", self.mirror_prob, "a probability in [0, 1]")
+        if not 0.0 <= self.color_jitter < 1.0:
+            _fail(self, "color_jitter", self.color_jitter, "a strength in [0, 1)")
         if self.append_token != 3:
             _fail(self, "append_token", self.append_token, "3 (BOS, EOS, PAD)")
         if not self.xy_max > 0:

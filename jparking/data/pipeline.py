@@ -6,7 +6,8 @@ MapDataset.source(samples)
   .slice(: steps_per_epoch·B)         # whole global batches per epoch, no straddling
   .repeat(epochs)
   .map(DecodeSample)                  # PNG -> nearest resize (OpenCV), uint8
-                                      # (with data.mirror_prob: DecodeMirrored, by position)
+                                      # (with data.mirror_prob or data.color_jitter:
+                                      #  DecodeAugmented, by position)
   .batch(B / process_count)           # this process's share of a global batch ...
   [process_index :: process_count]    # ... global batch g = local batches g·P .. g·P+P-1
   .to_iter_dataset(ReadOptions(read_threads, prefetch_buffer)).mp_prefetch(workers)
@@ -26,6 +27,9 @@ sees exactly the batches it would have seen.
 With `data.mirror_prob` > 0 each training sample is, with that probability, seen mirrored across
 the car's axis (`mirror_arrays`); whether it is depends on the seed and its position in the run's
 order alone, so a resumed run mirrors the same samples, and a sample is drawn anew every epoch.
+With `data.color_jitter` = j > 0 each camera image of a training sample has its brightness,
+contrast and saturation scaled by factors drawn uniformly from [1 − j, 1 + j] (`jitter_colors`),
+drawn the same way (by seed and position) from a stream of their own.
 """
 
 from __future__ import annotations
@@ -100,17 +104,51 @@ def mirror_arrays(a: dict[str, np.ndarray], s: Sample, cfg: DataConfig) -> dict[
     return out
 
 
-class DecodeMirrored(grain.transforms.MapWithIndex):
-    """`DecodeSample`, then `mirror_arrays` with probability `data.mirror_prob`, drawn from
-    (seed, the sample's position in the run's order)."""
+# stream of the colour-jitter draws, apart from the mirror draws
+COLOR_STREAM = 0x636F6C
+
+
+def color_factors(rng: np.random.Generator, cameras: int, strength: float) -> np.ndarray:
+    """(cameras, 3) float32 factors (brightness, contrast, saturation), each uniform in
+    [1 − strength, 1 + strength]."""
+    return rng.uniform(1.0 - strength, 1.0 + strength, (cameras, 3)).astype(np.float32)
+
+
+# ITU-R BT.601 luma weights of R, G, B: the grey a saturation factor blends towards
+LUMA = np.array([0.299, 0.587, 0.114], np.float32)
+
+
+def jitter_colors(images: np.ndarray, factors: np.ndarray) -> np.ndarray:
+    """(N, H, W, 3) uint8 RGB images and (N, 3) factors (brightness b, contrast c, saturation s)
+    -> uint8, per image in this order: v·b; about the image's mean grey level m, m + (v − m)·c;
+    about each pixel's grey level g = LUMA·rgb, g + (v − g)·s; rounded and clipped to 0..255.
+    Colours only: every pixel keeps its place, so the rig and every label still hold."""
+    x = images.astype(np.float32)
+    b, c, s = (factors[:, i, None, None, None] for i in range(3))
+    x = x * b
+    mean = (x @ LUMA).mean(axis=(1, 2))[:, None, None, None]
+    x = mean + (x - mean) * c
+    grey = (x @ LUMA)[..., None]
+    x = grey + (x - grey) * s
+    return np.clip(np.rint(x), 0, 255).astype(np.uint8)
+
+
+class DecodeAugmented(grain.transforms.MapWithIndex):
+    """`DecodeSample`, then `mirror_arrays` with probability `data.mirror_prob` and
+    `jitter_colors` with strength `data.color_jitter`, each drawn from (seed, its stream, the
+    sample's position in the run's order)."""
 
     def __init__(self, cfg: DataConfig, seed: int):
         self.decode, self.cfg, self.seed = DecodeSample(cfg), cfg, int(seed)
 
     def map_with_index(self, index: int, s: Sample) -> dict[str, np.ndarray]:
         out = self.decode.map(s)
-        if np.random.default_rng([self.seed, MIRROR_STREAM, int(index)]).random() < self.cfg.mirror_prob:
+        if self.cfg.mirror_prob > 0 and \
+                np.random.default_rng([self.seed, MIRROR_STREAM, int(index)]).random() < self.cfg.mirror_prob:
             out = mirror_arrays(out, s, self.cfg)
+        if self.cfg.color_jitter > 0:
+            rng = np.random.default_rng([self.seed, COLOR_STREAM, int(index)])
+            out["images"] = jitter_colors(out["images"], color_factors(rng, len(out["images"]), self.cfg.color_jitter))
         return out
 
 
@@ -184,7 +222,8 @@ def make_dataset(samples: Sequence[Sample], cfg: DataConfig, spec: PipelineSpec,
     if shuffle:
         ds = ds.shuffle(seed=seed)
     ds = ds.slice(slice(0, spec.steps_per_epoch * spec.global_batch)).repeat(spec.epochs)
-    ds = ds.map_with_index(DecodeMirrored(cfg, seed)) if cfg.mirror_prob > 0 else ds.map(DecodeSample(cfg))
+    augmented = cfg.mirror_prob > 0 or cfg.color_jitter > 0
+    ds = ds.map_with_index(DecodeAugmented(cfg, seed)) if augmented else ds.map(DecodeSample(cfg))
     ds = ds.batch(spec.local_batch, drop_remainder=True)
     if spec.process_count > 1:
         ds = ds.slice(slice(spec.process_index, None, spec.process_count))

@@ -1,5 +1,6 @@
-"""Mirrored training samples (data.mirror_prob) on a dataset the simulator rendered: what the
-network reads of a mirrored sample is the mirror image of what it reads of the sample."""
+"""Training-sample augmentations on a dataset the simulator rendered. Mirrored samples
+(data.mirror_prob): what the network reads of a mirrored sample is the mirror image of what it
+reads of the sample. Colour jitter (data.color_jitter): colours only, by hand, drawn by position."""
 
 import dataclasses
 
@@ -7,7 +8,8 @@ import numpy as np
 import pytest
 
 from jparking.config import ConfigError, DataConfig, load_config
-from jparking.data.pipeline import DecodeSample, make_dataset, make_spec, mirror_arrays
+from jparking.data.pipeline import (COLOR_STREAM, DecodeSample, color_factors, jitter_colors, make_dataset,
+                                    make_spec, mirror_arrays)
 from jparking.data.reader import scan_split
 from jparking.geometry import MIRRORED_CAMERAS
 from jparking.sim.bev_map import TARGET, BevGrid
@@ -112,3 +114,54 @@ def test_mirroring_is_checked():
     with pytest.raises(ConfigError, match="symmetric about the car's axis"):
         load_config("configs/tiny.yaml", ["data.mirror_prob=0.5", "model.bev_y_bound=[-8.0,10.0,0.4]"])
     assert load_config("configs/tiny.yaml", ["data.mirror_prob=0.5"]).data.mirror_prob == 0.5
+
+
+def test_jitter_colors_by_hand():
+    img = np.zeros((4, 1, 2, 3), np.uint8)
+    img[0] = [[10, 20, 30], [200, 100, 0]]
+    img[1] = [[100, 100, 100], [200, 200, 200]]
+    img[2] = [[200, 100, 50], [200, 100, 50]]
+    img[3] = img[2]
+    factors = np.array([[1.5, 1.0, 1.0],   # brightness: v·1.5, clipped at 255
+                        [1.0, 0.5, 1.0],   # contrast: grey levels 100, 200 about their mean 150
+                        [1.0, 1.0, 0.0],   # saturation 0: the pixel's grey 0.299·200 + 0.587·100 + 0.114·50
+                        [1.0, 1.0, 2.0]],  # saturation 2: 124.2 + 2·(v − 124.2), clipped
+                       np.float32)
+    got = jitter_colors(img, factors)
+    assert got.dtype == np.uint8
+    np.testing.assert_array_equal(got[0], [[[15, 30, 45], [255, 150, 0]]])
+    np.testing.assert_array_equal(got[1], [[[125, 125, 125], [175, 175, 175]]])
+    np.testing.assert_array_equal(got[2], [[[124, 124, 124], [124, 124, 124]]])
+    np.testing.assert_array_equal(got[3], [[[255, 76, 0], [255, 76, 0]]])
+    np.testing.assert_array_equal(jitter_colors(img, np.ones((4, 3), np.float32)), img)  # factors 1: unchanged
+
+
+def test_the_pipeline_jitters_colours_by_position_and_seed(samples):
+    spec = make_spec(len(samples), 4, 2)
+    plain = make_dataset(samples, CFG, spec, seed=3)
+    jit = dataclasses.replace(CFG, color_jitter=0.3)
+    one, again = make_dataset(samples, jit, spec, seed=3), make_dataset(samples, jit, spec, seed=3)
+    both = make_dataset(samples, dataclasses.replace(jit, mirror_prob=0.5), spec, seed=3)
+    mirrored = make_dataset(samples, dataclasses.replace(CFG, mirror_prob=0.5), spec, seed=3)
+    changed = 0
+    for step in range(spec.total_steps):
+        a, b, c = plain[step], one[step], again[step]
+        for key in a:
+            if key != "images":
+                np.testing.assert_array_equal(b[key], a[key])  # labels, rig and order as without
+            np.testing.assert_array_equal(b[key], c[key])  # the same draws every time
+        for row in range(spec.global_batch):
+            position = step * spec.global_batch + row
+            f = color_factors(np.random.default_rng([3, COLOR_STREAM, position]), 4, 0.3)
+            assert np.all((f >= 0.7) & (f <= 1.3))
+            np.testing.assert_array_equal(b["images"][row], jitter_colors(a["images"][row], f))
+            # with the mirror too: the mirrored sample's images, jittered by the same draw
+            np.testing.assert_array_equal(both[step]["images"][row], jitter_colors(mirrored[step]["images"][row], f))
+            changed += not np.array_equal(b["images"][row], a["images"][row])
+    assert changed == spec.total_steps * spec.global_batch
+
+
+def test_color_jitter_is_checked():
+    with pytest.raises(ConfigError, match="color_jitter = 1.0.*in \\[0, 1\\)"):
+        DataConfig(color_jitter=1.0)
+    assert load_config("configs/tiny.yaml", ["data.color_jitter=0.2"]).data.color_jitter == 0.2
