@@ -101,6 +101,12 @@ eval:
   # (docs/dagger.md, "Re-planning twice a second"): the same round-1 checkpoint parks 74.0%
   # against 63.3% at 1 Hz, and with its DAgger round rolled out at 2 Hz as well 79.3%.
   trajectory_pub_frequency: 2.0
+  # Reverse at 1.4 m/s (the reference: about 1), in the evaluations and the DAgger round's
+  # roll-outs alike. Measured over three trainings each (docs/dagger.md, "Driving faster, the
+  # round's roll-outs too"): +6.7 points [+1.6, +11.7] on 450 validation-split episodes and
+  # +8.4 [+3.4, +13.4] on 450 held-out ones, paired, mostly fewer askew stops; 0.6 m/s lost
+  # 10.4 points. The expert through the same controller: 99.3% of 150 (100% at 1 m/s).
+  target_speed: 1.4
   # Each plan averaged with the mirror image of the plan of the mirrored view (docs/design.md §7):
   # off here. Measured on two checkpoints (docs/dagger.md): -9.7 points [-15.4, -3.8] over 300
   # validation-split episodes, more askew stops. To try it:
