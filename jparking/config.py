@@ -629,12 +629,17 @@ class DaggerConfig:
     # evaluation seeds of `evaluate.py`), and their seed.
     eval_episodes: int = 30
     eval_seed: int = 4_000_000
+    # The round that stands for the run where one is evaluated (the quickstart, train.replicate):
+    # "best", the most parking on those validation worlds (a tie to the later round); "last",
+    # the last round (docs/dagger.md, "Which round stands for the run").
+    choose: Literal["best", "last"] = "best"
 
     def __post_init__(self):
         _positive(self, "rollout_episodes", "states_per_episode", "epochs_per_round", "lr_scale",
                   "eval_episodes")
         _nonnegative(self, "rounds", "states_per_failed_episode", "min_maneuver_m", "oracle_lateral_m",
                      "oracle_yaw_deg", "oracle_pullout_m")
+        _in(self, "choose", ("best", "last"))
         if not 0.0 < self.interpolate <= 1.0:
             _fail(self, "interpolate", self.interpolate, "a fraction in (0, 1] (1: the fine-tuned variables)")
         for name in ("beta", "beta_decay"):

@@ -69,14 +69,16 @@ def main(argv=None) -> int:
         return 1
     t_train = time.time() - t0
 
-    # The round that parks most often on the validation worlds: a round can also make it worse.
-    best = best_round(records)
+    # The round that parks most often on the validation worlds (a round can also make it
+    # worse), or the last one (dagger.choose).
+    best = best_round(records, cfg.dagger.choose)
     run = round_dir(workdir, best)
     out = workdir / "eval"
     step_dir = round_checkpoint(cfg, workdir, best)  # its best checkpoint, or its interpolation
     val_psr = ", ".join(f"round {r['round']} {r['psr']:.1f}%" for r in records)
-    print(f"[3/3 evaluate] round {best}: the best on {records[0]['episodes']} validation-world episodes "
-          f"(PSR {val_psr})", flush=True)
+    why = "the last" if cfg.dagger.choose == "last" else "the best"
+    print(f"[3/3 evaluate] round {best}: {why} (PSR on {records[0]['episodes']} validation-world episodes: "
+          f"{val_psr})", flush=True)
     blind_check = None if args.blind_check == "none" else args.blind_check
     # redone when the checkpoint or a closed-loop setting (eval.*, --episodes, --blind-check) changed
     stamp = {"checkpoint": str(step_dir), "episodes": args.episodes or cfg.eval.episodes, "blind_check": blind_check,

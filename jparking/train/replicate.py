@@ -153,7 +153,7 @@ def evaluate_training(cfg: Config, workdir: Path, records: Sequence[dict], episo
     from jparking.train.checkpoint import load_for_inference
     from jparking.train.dagger import best_round, eval_stamp, round_checkpoint, round_dir
 
-    best = best_round(records)
+    best = best_round(records, cfg.dagger.choose)
     step_dir = round_checkpoint(cfg, workdir, best)
     out = workdir / f"eval_{split}"
     stamp = {"checkpoint": str(step_dir), "episodes": episodes, "split": split, "seed": seed,
@@ -193,7 +193,7 @@ def replicate(cfg: Config, workdir: str | Path, seeds: Sequence[int], episodes: 
         records = run_dagger(scfg, wd, progress=progress)
         report = evaluate_training(scfg, wd, records, episodes, split, seed, blind_check, progress)
         reports.append(wd / f"eval_{split}" / "report.json")
-        row = {"train_seed": s, "workdir": str(wd), "round": best_round(records),
+        row = {"train_seed": s, "workdir": str(wd), "round": best_round(records, scfg.dagger.choose),
                "validation_worlds_psr": [r["psr"] for r in records], "psr": report["overall"]["psr"],
                "psr_ci": report["overall"]["psr_ci"], "episodes": report["overall"]["episodes"]}
         if "blind" in report:

@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from jparking.config import load_config
+from jparking.config import ConfigError, DaggerConfig, load_config
 from jparking.data.reader import read_task
 from jparking.eval.metrics import OUTCOMES
 from jparking.eval.planners import ExpertPlanner, StraightLinePlanner
@@ -80,6 +80,13 @@ def test_best_round_is_the_best_on_the_validation_worlds():
     assert dagger.best_round([{"round": 0, "psr": 50.0}]) == 0
     with pytest.raises(ValueError, match="no round records"):
         dagger.best_round([])
+    # dagger.choose: last takes the last round whatever the validation worlds say
+    assert dagger.best_round(recs, "last") == 2
+    assert dagger.best_round([{"round": 1, "psr": 40.0}, {"round": 0, "psr": 90.0}], "last") == 1
+    with pytest.raises(ValueError, match="choose = 'first'"):
+        dagger.best_round(recs, "first")
+    with pytest.raises(ConfigError, match=r"choose = 'first': expected one of \['best', 'last'\]"):
+        DaggerConfig(choose="first")
 
 
 def _save_best(run, variables):
@@ -259,7 +266,7 @@ def test_mixing_picks_the_oracle_with_probability_beta(rollouts):
 
 _LABEL = """
 import json, sys
-from jparking.config import load_config
+from jparking.config import ConfigError, DaggerConfig, load_config
 from jparking.train import dagger
 cfg = load_config(sys.argv[1], json.loads(sys.argv[2]))
 eps = json.loads(open(sys.argv[3]).read())
