@@ -121,7 +121,8 @@ dagger:
   # half the learning rate. Measured on 150 validation-split episodes (docs/dagger.md, at 2 Hz):
   # 63.3% -> 79.3% (an earlier 1-Hz recipe on held-out episodes: one run 63.3% -> 74.0%, another
   # 60.7% -> 55.3%). The quickstart evaluates the round with the best PSR on the validation
-  # worlds (dagger.eval_episodes). rounds: 0 is the plain run. A second round from the
+  # worlds (dagger.eval_episodes; `choose: last` would take the last round instead,
+  # docs/dagger.md "Which round stands for the run"). rounds: 0 is the plain run. A second round from the
   # interpolated first (docs/dagger.md, 10-13 minutes more on 2 cores) moved the validation
   # split by +13.3, -2.7 and -14.0 points in three training runs: not taken. To try it: rounds: 2
   rounds: 1
