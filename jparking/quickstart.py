@@ -51,7 +51,7 @@ def main(argv=None) -> int:
     from jparking.eval import run_evaluation
     from jparking.eval.report import current_report
     from jparking.train.checkpoint import load_for_inference
-    from jparking.train.dagger import Interrupted, best_round, eval_stamp, round_checkpoint, round_dir, run_dagger
+    from jparking.train.dagger import Interrupted, chosen_round, eval_stamp, round_checkpoint, round_dir, run_dagger
     from jparking.train.trainer import NonFiniteLoss
 
     workdir = Path(args.workdir)
@@ -71,7 +71,7 @@ def main(argv=None) -> int:
 
     # The round that parks most often on the validation worlds (a round can also make it
     # worse), or the last one (dagger.choose).
-    best = best_round(records, cfg.dagger.choose)
+    best = chosen_round(records, cfg.dagger.choose)
     run = round_dir(workdir, best)
     out = workdir / "eval"
     step_dir = round_checkpoint(cfg, workdir, best)  # its best checkpoint, or its interpolation

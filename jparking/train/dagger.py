@@ -421,17 +421,17 @@ def round_record(k: int, report: dict, labels: dict | None, train_samples: int |
     return rec
 
 
-def best_round(records: Sequence[dict], choose: str = "best") -> int:
+def chosen_round(records: Sequence[dict], choose: str = "best") -> int:
     """The round that stands for the run (`dagger.choose`). "best": the round whose checkpoint
     parks most often on the validation worlds (the records' `psr`), a tie to the later round,
     which has trained on more states; chosen on validation-split worlds only, so the evaluation
     worlds stay unseen. "last": the last round."""
     if not records:
-        raise ValueError("best_round: no round records")
+        raise ValueError("chosen_round: no round records")
     if choose == "last":
         return max(r["round"] for r in records)
     if choose != "best":
-        raise ValueError(f"best_round: choose = {choose!r}, expected 'best' or 'last'")
+        raise ValueError(f"chosen_round: choose = {choose!r}, expected 'best' or 'last'")
     return max(records, key=lambda r: (r["psr"], r["round"]))["round"]
 
 

@@ -10,7 +10,7 @@ another CPU) can park at rates 20 points apart, so one training says little abou
 — each in `<workdir>/seed_<S>/` as `python -m jparking.train.dagger` would, its closed-loop rounds
 included, all on one generated dataset (`<workdir>/data/`, hard-linked into each training's
 folder, where its rounds add their own tasks) — and evaluates each training's chosen round
-(`dagger.best_round`) in closed loop on the same episodes: `--split val` (default), validation
+(`dagger.chosen_round`) in closed loop on the same episodes: `--split val` (default), validation
 worlds for comparing recipes without touching the held-out ones, or `--split test`, the
 held-out worlds of the figures to report. It writes `<workdir>/replicate.json` and
 `replicate.md`: one row per training, the rates pooled over every episode of every training
@@ -151,9 +151,9 @@ def evaluate_training(cfg: Config, workdir: Path, records: Sequence[dict], episo
     from jparking.eval import run_evaluation
     from jparking.eval.report import current_report
     from jparking.train.checkpoint import load_for_inference
-    from jparking.train.dagger import best_round, eval_stamp, round_checkpoint, round_dir
+    from jparking.train.dagger import chosen_round, eval_stamp, round_checkpoint, round_dir
 
-    best = best_round(records, cfg.dagger.choose)
+    best = chosen_round(records, cfg.dagger.choose)
     step_dir = round_checkpoint(cfg, workdir, best)
     out = workdir / f"eval_{split}"
     stamp = {"checkpoint": str(step_dir), "episodes": episodes, "split": split, "seed": seed,
@@ -173,7 +173,7 @@ def replicate(cfg: Config, workdir: str | Path, seeds: Sequence[int], episodes: 
     """Train `cfg` once per training seed and evaluate each (module docstring); returns what
     replicate.json holds."""
     from jparking.eval.pool import pool_reports
-    from jparking.train.dagger import best_round, run_dagger
+    from jparking.train.dagger import chosen_round, run_dagger
     from jparking.train.trainer import ensure_dataset
 
     workdir = Path(workdir)
@@ -193,7 +193,7 @@ def replicate(cfg: Config, workdir: str | Path, seeds: Sequence[int], episodes: 
         records = run_dagger(scfg, wd, progress=progress)
         report = evaluate_training(scfg, wd, records, episodes, split, seed, blind_check, progress)
         reports.append(wd / f"eval_{split}" / "report.json")
-        row = {"train_seed": s, "workdir": str(wd), "round": best_round(records, scfg.dagger.choose),
+        row = {"train_seed": s, "workdir": str(wd), "round": chosen_round(records, scfg.dagger.choose),
                "validation_worlds_psr": [r["psr"] for r in records], "psr": report["overall"]["psr"],
                "psr_ci": report["overall"]["psr_ci"], "episodes": report["overall"]["episodes"]}
         if "blind" in report:

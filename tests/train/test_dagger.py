@@ -73,18 +73,18 @@ def test_roll_outs_that_did_not_park_can_be_labelled_more_densely(rollouts, tmp_
         assert [c[0] for c in jobs[1].candidates] == dagger.candidate_order(len(crashed["plan_poses"]), want[1])
 
 
-def test_best_round_is_the_best_on_the_validation_worlds():
+def test_chosen_round_is_the_best_on_the_validation_worlds_or_the_last():
     recs = [{"round": 0, "psr": 73.3}, {"round": 1, "psr": 60.0}, {"round": 2, "psr": 66.7}]
-    assert dagger.best_round(recs) == 0  # a round that made it worse is not evaluated
-    assert dagger.best_round([{"round": 0, "psr": 70.0}, {"round": 1, "psr": 70.0}]) == 1  # tie: later
-    assert dagger.best_round([{"round": 0, "psr": 50.0}]) == 0
+    assert dagger.chosen_round(recs) == 0  # a round that made it worse is not evaluated
+    assert dagger.chosen_round([{"round": 0, "psr": 70.0}, {"round": 1, "psr": 70.0}]) == 1  # tie: later
+    assert dagger.chosen_round([{"round": 0, "psr": 50.0}]) == 0
     with pytest.raises(ValueError, match="no round records"):
-        dagger.best_round([])
+        dagger.chosen_round([])
     # dagger.choose: last takes the last round whatever the validation worlds say
-    assert dagger.best_round(recs, "last") == 2
-    assert dagger.best_round([{"round": 1, "psr": 40.0}, {"round": 0, "psr": 90.0}], "last") == 1
+    assert dagger.chosen_round(recs, "last") == 2
+    assert dagger.chosen_round([{"round": 1, "psr": 40.0}, {"round": 0, "psr": 90.0}], "last") == 1
     with pytest.raises(ValueError, match="choose = 'first'"):
-        dagger.best_round(recs, "first")
+        dagger.chosen_round(recs, "first")
     with pytest.raises(ConfigError, match=r"choose = 'first': expected one of \['best', 'last'\]"):
         DaggerConfig(choose="first")
 
