@@ -24,6 +24,7 @@ from pathlib import Path
 
 from jparking.config import load_config
 from jparking.errors import UserError
+from jparking.eval.planners import PLANNERS
 from jparking.geometry import load_camera_config
 
 DEFAULT_WORLDS = ("configs/quickstart.yaml", "configs/tiny.yaml")
@@ -33,7 +34,10 @@ def parse_args(argv=None) -> tuple[argparse.ArgumentParser, argparse.Namespace]:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--workdir", help="run directory of train.py (needed for --planner model)")
     p.add_argument("--checkpoint", default="best", help="best, latest or a checkpoint step directory")
-    p.add_argument("--planner", default="model", choices=("model", "expert"))
+    p.add_argument("--planner", default="model", choices=PLANNERS,
+                   help="model: the trained network; expert: the oracle; labels: the oracle's path in the "
+                        "form of a training label, driven as the network's plans are (what the plan's "
+                        "form costs, docs/metrics.md)")
     p.add_argument("--episodes", type=int, help="closed-loop episodes (default: eval.episodes)")
     p.add_argument("--scenes", help="comma-separated scene types, e.g. A,B,C (default: sim.scenes)")
     p.add_argument("--seed", type=int, help="seed of the first held-out world (default: eval.seed)")
@@ -55,7 +59,7 @@ def parse_args(argv=None) -> tuple[argparse.ArgumentParser, argparse.Namespace]:
     p.add_argument("--calibration", metavar="RIG.json",
                    help="tell the network this rig instead of the rendered one: a car whose cameras "
                         "moved after they were calibrated")
-    p.add_argument("--config", help="YAML config: the world for --planner expert (default: "
+    p.add_argument("--config", help="YAML config: the world for --planner expert or labels (default: "
                    + " if it exists, else ".join(DEFAULT_WORLDS) + "); for a model it must match the run")
     p.add_argument("--workers", type=int, help="episode processes (default: eval.workers)")
     p.add_argument("--timeout", type=float, help="episode time-out in seconds (default: eval.timeout_s)")

@@ -9,10 +9,13 @@ plan. The controller then tracks it with odometry until the next re-plan (docs/d
   each plan ends where it passes closest to the target (`eval.clip_plan_at_target`).
 - `ExpertPlanner`: the oracle upper bound; it sees the scene and re-plans with the simulator's
   expert (`plan_reverse_in`) from the car's current world pose.
+- `LabelPlanner`: the oracle's path as a training label would hold it, driven as the network's
+  plans are: what a network that predicted its labels exactly would park (docs/metrics.md,
+  "What the plan's form costs"). Sees the scene, like the expert.
 - `StraightLinePlanner`: plans one straight reverse line at the start and keeps it (a planner
   that cannot park, for tests).
 
-Only the expert may read `Observation.scene` / `Observation.pose`; the model sees what a real car
+Only the expert and the label planner may read `Observation.scene` / `Observation.pose`; the model sees what a real car
 would: images, camera matrices and the target in its own frame.
 """
 
@@ -112,6 +115,64 @@ class ExpertPlanner:
                 continue
             xy, yaw = world_path_to_ego(obs.pose, np.asarray(path, np.float64))
             plans.append(Plan(xy, yaw))
+        return plans
+
+
+class LabelPlanner:
+    """The oracle's path (`plan_maneuver` from the car's world pose, `expert_sim_config`) put
+    into the form of a training sample's label and driven as `ModelPlanner` drives the
+    network's output: its poses every `traj_downsample_stride` frames (`sim.expert_speed /
+    sim.record_hz` metres apart) from the car, `data.num_points` of them, the last on the parked
+    pose when the path ends sooner (the reader's waypoints); through the token sequence and back
+    (`tokens.make_sequence`, `sequence_to_points`); the one Bézier curve through them and
+    `model_plan` (clipped at the target, bent, driven in reverse as `eval` says). What it loses
+    against `ExpertPlanner` is what the plan's form costs; when no path exists the previous
+    plan is kept, as the expert's is."""
+
+    name = "labels"
+    needs_images = False
+
+    def __init__(self, cfg: Config):
+        from jparking.models.parking_model import bezier_basis
+        from jparking.sim.expert import min_turning_radius
+
+        self.cfg = cfg
+        self.sim_cfg = expert_sim_config(cfg.sim)
+        self.spacing = cfg.data.traj_downsample_stride * cfg.sim.expert_speed / cfg.sim.record_hz
+        self.basis = bezier_basis(cfg.data.num_points).astype(np.float64)
+        self.max_curvature = 1.0 / min_turning_radius(cfg.sim)
+
+    def label_points(self, scene, pose: np.ndarray) -> np.ndarray | None:
+        """(k, 2) ego-frame waypoints of the oracle's path from world `pose`, as the token
+        sequence holds them; None when the oracle finds no path."""
+        from jparking import tokens
+        from jparking.sim.expert import plan_maneuver
+
+        man = plan_maneuver(scene, np.asarray(pose, np.float64), self.sim_cfg)
+        if man is None:
+            return None
+        d = self.cfg.data
+        s = self.spacing * (1 + np.arange(d.num_points))
+        num_valid = int(np.searchsorted(s, man.length - 1e-9)) + 1 if s[-1] >= man.length - 1e-9 else d.num_points
+        poses = np.asarray(man.poses(np.minimum(s, man.length)), np.float64)
+        xy, _ = world_path_to_ego(np.asarray(pose, np.float64), poses)
+        points = np.concatenate([xy[:num_valid], np.repeat(xy[num_valid - 1:num_valid], d.num_points - num_valid, 0)])
+        seq = tokens.make_sequence(np.clip(points, -d.xy_max, d.xy_max), num_valid, token_nums=d.token_nums,
+                                   xy_max=d.xy_max, item_number=2)
+        raw, _ = tokens.sequence_to_points(seq, token_nums=d.token_nums, xy_max=d.xy_max)
+        return np.asarray(raw, np.float64)
+
+    def plan(self, observations: Sequence[Observation]) -> list[Plan | None]:
+        plans: list[Plan | None] = []
+        for obs in observations:
+            raw = self.label_points(obs.scene, obs.pose)
+            if raw is None:
+                plans.append(None)
+                continue
+            padded = np.concatenate([raw, np.repeat(raw[-1:], self.cfg.data.num_points - len(raw), 0)])
+            smooth = self.basis[len(raw)] @ padded
+            plans.append(model_plan(raw, smooth, np.asarray(obs.target_ego, np.float64), self.cfg.eval,
+                                    self.max_curvature))
         return plans
 
 
@@ -288,15 +349,17 @@ def clip_at_closest_approach(xy: np.ndarray, point: np.ndarray) -> np.ndarray:
     return np.concatenate([xy[:k + 1], q[k:k + 1]])
 
 
-PLANNERS = ("model", "expert")
+PLANNERS = ("model", "expert", "labels")
 
 
 def make_planner(kind: str, cfg: Config, variables=None, batch_size: int = 1) -> Planner:
-    """Build a planner by name: "model" (needs `variables`) or "expert"."""
+    """Build a planner by name: "model" (needs `variables`), "expert" or "labels"."""
     if kind == "model":
         if variables is None:
             raise UserError("--planner model needs trained variables (give --workdir)")
         return ModelPlanner(cfg, variables, batch_size)
     if kind == "expert":
         return ExpertPlanner(cfg.sim)
+    if kind == "labels":
+        return LabelPlanner(cfg)
     raise UserError(f"planner = {kind!r}: expected one of {list(PLANNERS)}")
