@@ -436,6 +436,18 @@ class SimConfig:
     # minimum radius; arc-length sampling step of the path (m) and frames per second of a task.
     min_radius_scale: float = 1.05
     max_radius_scale: float = 1.6
+    # The generator's expert first tries a radius (from the range above) and a final straight
+    # (1.0-2.8 m) drawn at random and adds a small lateral wobble: the spread of a human driver,
+    # so that one start has many right answers. false: it plans as the closed-loop oracle does,
+    # the first candidate of the fixed order alone (jparking's; docs/simulator.md): one start,
+    # one path, the same rules the closed-loop round's labels follow.
+    expert_variation: bool = True
+    # The generator's expert plans for the car with the steering limit 3 degrees short of its own
+    # (`planners.EXPERT_STEER_RESERVE_DEG`), as the closed-loop oracle and the evaluation's expert
+    # do (jparking's; docs/simulator.md). false: at the car's own limit, where the shortest
+    # candidate, and so the path taken, turns at full lock in 50 of the quickstart's 60 tasks,
+    # with no steering left to correct an error with.
+    expert_steer_reserve: bool = False
     path_step: float = 0.1
     expert_speed: float = 1.0
     # Room the expert leaves on its approach (jparking's; empty: the plain 10 cm margin on the

@@ -125,10 +125,19 @@ def recovery_maneuver(scene, frames: np.ndarray, sim_cfg: SimConfig, rng: np.ran
         off = rng.uniform(-1.0, 1.0) * sim_cfg.recovery_offset_m
         turn = math.radians(rng.uniform(-1.0, 1.0) * sim_cfg.recovery_yaw_deg)
         start = np.array([x - math.sin(yaw) * off, y + math.cos(yaw) * off, float(wrap_angle(yaw + turn))])
-        man = expert.plan_maneuver(scene, start, sim_cfg, rng=rng)
+        man = expert.plan_maneuver(scene, start, planning_car(sim_cfg), rng=rng if sim_cfg.expert_variation else None)
         if man is not None and man.length >= 1.5:
             return start, man
     return None
+
+
+def planning_car(sim_cfg: SimConfig) -> SimConfig:
+    """The car the generator's expert plans for: with `sim.expert_steer_reserve`, the closed-loop
+    oracle's (`planners.expert_sim_config`), else the car itself."""
+    if not sim_cfg.expert_steer_reserve:
+        return sim_cfg
+    from jparking.eval.planners import expert_sim_config
+    return expert_sim_config(sim_cfg)
 
 
 def plan_task(spec: TaskSpec, sim_cfg: SimConfig, max_starts: int = 30, max_scenes: int = 20):
@@ -146,7 +155,7 @@ def plan_task(spec: TaskSpec, sim_cfg: SimConfig, max_starts: int = 30, max_scen
                 start = expert.sample_start(scene, rng, sim_cfg)
             except RuntimeError:
                 break
-            man = expert.plan_maneuver(scene, start, sim_cfg, rng=rng)
+            man = expert.plan_maneuver(scene, start, planning_car(sim_cfg), rng=rng if sim_cfg.expert_variation else None)
             if man is None:
                 continue
             frames = _frames(man, step)

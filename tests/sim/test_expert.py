@@ -246,3 +246,50 @@ def test_expert_clearance_keeps_room_on_the_approach():
     rng = np.random.default_rng(4)
     start = expert.sample_start(scene, rng, CFG)
     assert _approach_keeps(scene, expert.plan_maneuver(scene, start, wide, rng=rng), 0.3)
+
+
+def test_without_variation_the_generator_plans_as_the_oracle():
+    """`sim.expert_variation: false`: every task's maneuver is the oracle's (no draw, no wobble)
+    from its start, a radius of the fixed list; with the default the draws give other radii."""
+    import dataclasses
+
+    plain = dataclasses.replace(CFG, expert_variation=False)
+    # tasks 15 and 20 are two whose default maneuver is the human-like draw (its radius drawn,
+    # a wobble added); most lots leave the draw no room and take the fixed search's first
+    specs = [TaskSpec("train", i, "ABC"[i % 3], 0, "/nonexistent") for i in (0, 1, 2, 15, 20)]
+    fixed = {round(q * R_MIN, 9) for q in expert.RADIUS_SCALES}
+    drawn = []
+    for spec in specs:
+        scene, start, man, frames, _ = plan_task(spec, plain)
+        oracle = expert.plan_maneuver(scene, start, plain, rng=None)
+        assert (man.radius, man.straight, man.length) == (oracle.radius, oracle.straight, oracle.length)
+        assert not any(man.wobble) and round(man.radius, 9) in fixed
+        np.testing.assert_allclose(frames[-1], scene.target_pose(plain), atol=1e-9)
+        default = plan_task(spec, CFG)[2]
+        drawn.append(round(default.radius, 9) not in fixed and any(default.wobble))
+    assert any(drawn)  # the default does draw where there is room
+
+
+def test_with_the_steering_reserve_no_task_turns_at_the_cars_full_lock():
+    """`sim.expert_steer_reserve`: the generator plans for the oracle's car (3° of steering
+    short of the car's), so no task's arcs are tighter than that car's minimum radius; at the
+    default the shortest candidate turns at the car's own full lock in most lots."""
+    import dataclasses
+
+    from jparking.eval.planners import EXPERT_STEER_RESERVE_DEG
+
+    reserved = dataclasses.replace(CFG, expert_steer_reserve=True)
+    r_reserve = CFG.wheelbase / math.tan(math.radians(CFG.max_steer_deg - EXPERT_STEER_RESERVE_DEG))
+    specs = [TaskSpec("train", i, "ABC"[i % 3], 0, "/nonexistent") for i in range(6)]
+    at_full_lock = 0
+    for spec in specs:
+        scene, start, man, frames, _ = plan_task(spec, reserved)
+        assert man.radius >= r_reserve - 1e-9
+        np.testing.assert_allclose(frames[-1], scene.target_pose(reserved), atol=1e-9)
+        # heading change per metre along the sampled path stays within 1 / r_reserve
+        poses = man.poses(np.linspace(0.0, man.length, 400))
+        ds = np.linalg.norm(np.diff(poses[:, :2], axis=0), axis=1)
+        turn = np.abs(wrap_angle(np.diff(poses[:, 2])))
+        assert np.all(turn <= ds / r_reserve * 1.02 + 1e-6)
+        at_full_lock += abs(plan_task(spec, CFG)[2].radius - R_MIN) < 1e-9
+    assert at_full_lock >= 3
