@@ -37,7 +37,7 @@ def parse_args(argv=None) -> tuple[argparse.ArgumentParser, argparse.Namespace]:
     p.add_argument("--planner", default="model", choices=PLANNERS,
                    help="model: the trained network; expert: the oracle; labels: the oracle's path in the "
                         "form of a training label, driven as the network's plans are (what the plan's "
-                        "form costs, docs/metrics.md)")
+                        "form costs; docs/metrics.md)")
     p.add_argument("--episodes", type=int, help="closed-loop episodes (default: eval.episodes)")
     p.add_argument("--scenes", help="comma-separated scene types, e.g. A,B,C (default: sim.scenes)")
     p.add_argument("--seed", type=int, help="seed of the first held-out world (default: eval.seed)")

@@ -11,12 +11,12 @@ plan. The controller then tracks it with odometry until the next re-plan (docs/d
   expert (`plan_reverse_in`) from the car's current world pose.
 - `LabelPlanner`: the oracle's path as a training label would hold it, driven as the network's
   plans are: what a network that predicted its labels exactly would park (docs/metrics.md,
-  "What the plan's form costs"). Sees the scene, like the expert.
+  "What the plan's form costs: the label planner"). Sees the scene, like the expert.
 - `StraightLinePlanner`: plans one straight reverse line at the start and keeps it (a planner
   that cannot park, for tests).
 
-Only the expert and the label planner may read `Observation.scene` / `Observation.pose`; the model sees what a real car
-would: images, camera matrices and the target in its own frame.
+Only the expert and the label planner may read `Observation.scene` / `Observation.pose`; the
+model sees what a real car would: images, camera matrices and the target in its own frame.
 """
 
 from __future__ import annotations
@@ -153,7 +153,8 @@ class LabelPlanner:
             return None
         d = self.cfg.data
         s = self.spacing * (1 + np.arange(d.num_points))
-        num_valid = int(np.searchsorted(s, man.length - 1e-9)) + 1 if s[-1] >= man.length - 1e-9 else d.num_points
+        reach = np.nonzero(s >= man.length - 1e-9)[0]  # as the reader: up to the first on the parked pose
+        num_valid = int(reach[0]) + 1 if reach.size else d.num_points
         poses = np.asarray(man.poses(np.minimum(s, man.length)), np.float64)
         xy, _ = world_path_to_ego(np.asarray(pose, np.float64), poses)
         points = np.concatenate([xy[:num_valid], np.repeat(xy[num_valid - 1:num_valid], d.num_points - num_valid, 0)])
