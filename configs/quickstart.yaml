@@ -86,6 +86,12 @@ train:
   # token_input_noise: 3
 sim:
   render_size: [192, 108]
+  # The generator's expert plans for the car with 3 degrees of steering in reserve, as the
+  # closed-loop oracle and the evaluation's expert do (docs/simulator.md); without it 50 of the
+  # 60 tasks turn at full lock. Measured over three trainings each (docs/dagger.md, "What a
+  # network that predicted its labels would park"): on 900 paired validation-split and held-out
+  # episodes +3.1 points [-0.9, +7.1], collisions -4.3 [-6.9, -1.7].
+  expert_steer_reserve: true
   train_tasks: 60
   val_tasks: 6
   workers: 2
