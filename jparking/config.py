@@ -445,8 +445,8 @@ class SimConfig:
     # The generator's expert plans for the car with the steering limit 3 degrees short of its own
     # (`planners.EXPERT_STEER_RESERVE_DEG`), as the closed-loop oracle and the evaluation's expert
     # do (jparking's; docs/simulator.md). false: at the car's own limit, where the shortest
-    # candidate, and so the path taken, turns at full lock in 50 of the quickstart's 60 tasks,
-    # with no steering left to correct an error with.
+    # candidate, and so the path taken, turns at full lock (in 50 of the 60 tasks the quickstart
+    # generates without this), with no steering left to correct an error with.
     expert_steer_reserve: bool = False
     path_step: float = 0.1
     expert_speed: float = 1.0
