@@ -17,6 +17,8 @@ data:
   # mirror_prob: 0.5
 model:
   backbone: efficientnet-b0
+  # Twice as wide (0.5) parked 4.2 points more on the validation split over three trainings, but
+  # as well with its cameras at the sky (docs/dagger.md, "A backbone twice as wide"): not taken.
   backbone_width_scale: 0.25
   backbone_depth_scale: 0.34
   bev_channels: 16
