@@ -443,7 +443,7 @@ class SimConfig:
     # one path, the same rules the closed-loop round's labels follow.
     expert_variation: bool = True
     # The generator's expert plans for the car with the steering limit 3 degrees short of its own
-    # (`planners.EXPERT_STEER_RESERVE_DEG`), as the closed-loop oracle and the evaluation's expert
+    # (`sim.expert.EXPERT_STEER_RESERVE_DEG`), as the closed-loop oracle and the evaluation's expert
     # do (jparking's; docs/simulator.md). false: at the car's own limit, where the shortest
     # candidate, and so the path taken, turns at full lock (in 50 of the 60 tasks the quickstart
     # generates without this), with no steering left to correct an error with.

@@ -21,7 +21,6 @@ model sees what a real car would: images, camera matrices and the target in its 
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from dataclasses import dataclass
 from typing import Any, Protocol, Sequence
@@ -32,6 +31,7 @@ from jparking.config import Config, EvalConfig, SimConfig
 from jparking.errors import UserError
 from jparking.geometry import MIRRORED_CAMERAS, camera_matrices, load_camera_config, mirror_rig, wrap_angle
 from jparking.sim.controller import path_directions
+from jparking.sim.expert import expert_sim_config
 
 
 @dataclass(frozen=True)
@@ -80,17 +80,6 @@ def world_path_to_ego(pose_xyyaw: np.ndarray, path_xyyaw: np.ndarray) -> tuple[n
     d = path_xyyaw[:, :2] - (x0, y0)
     xy = np.stack([c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1]], axis=1)
     return xy, wrap_angle(path_xyyaw[:, 2] - a0)
-
-
-# The expert plans as if the steering stopped this much short of the car's limit (degrees):
-# its shortest maneuvers turn at the minimum radius it is given, and a path at the car's very
-# limit leaves the controller no steering to correct the smallest error with.
-EXPERT_STEER_RESERVE_DEG = 3.0
-
-
-def expert_sim_config(sim_cfg: SimConfig) -> SimConfig:
-    """The car as the expert plans for it: the steering limit less EXPERT_STEER_RESERVE_DEG."""
-    return dataclasses.replace(sim_cfg, max_steer_deg=sim_cfg.max_steer_deg - EXPERT_STEER_RESERVE_DEG)
 
 
 class ExpertPlanner:

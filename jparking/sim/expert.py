@@ -19,6 +19,7 @@ first drives a short forward leg and reverses in from its end: one cusp.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 
@@ -36,6 +37,19 @@ RADIUS_SCALES = (1.05, 1.15, 1.3, 1.5, 1.75, 1.0)  # × the minimum radius, trie
 MAX_TURN = 1.6 * math.pi  # reject paths that loop around (total |turning| above this)
 MARGIN = 0.10  # clearance kept around the car while planning (m)
 MIN_MARGIN = 0.03  # the oracle re-planner's fallback clearance (m)
+
+
+# The oracle plans as if the steering stopped this much short of the car's limit (degrees): its
+# shortest maneuvers turn at the minimum radius it is given, and a path at the car's very limit
+# leaves the controller no steering to correct the smallest error with.
+EXPERT_STEER_RESERVE_DEG = 3.0
+
+
+def expert_sim_config(sim_cfg: SimConfig) -> SimConfig:
+    """The car as the oracle (the closed-loop re-planner, the evaluation's expert, and the
+    generator with `sim.expert_steer_reserve`) plans for it: the steering limit less
+    EXPERT_STEER_RESERVE_DEG."""
+    return dataclasses.replace(sim_cfg, max_steer_deg=sim_cfg.max_steer_deg - EXPERT_STEER_RESERVE_DEG)
 
 
 def min_turning_radius(sim_cfg: SimConfig) -> float:

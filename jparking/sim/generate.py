@@ -133,11 +133,8 @@ def recovery_maneuver(scene, frames: np.ndarray, sim_cfg: SimConfig, rng: np.ran
 
 def planning_car(sim_cfg: SimConfig) -> SimConfig:
     """The car the generator's expert plans for: with `sim.expert_steer_reserve`, the closed-loop
-    oracle's (`planners.expert_sim_config`), else the car itself."""
-    if not sim_cfg.expert_steer_reserve:
-        return sim_cfg
-    from jparking.eval.planners import expert_sim_config
-    return expert_sim_config(sim_cfg)
+    oracle's (`expert.expert_sim_config`), else the car itself."""
+    return expert.expert_sim_config(sim_cfg) if sim_cfg.expert_steer_reserve else sim_cfg
 
 
 def plan_task(spec: TaskSpec, sim_cfg: SimConfig, max_starts: int = 30, max_scenes: int = 20):

@@ -273,7 +273,7 @@ def label_state(scene, pose_xyyaw: np.ndarray, cfg: Config):
     `dagger.oracle_lateral_m` / `oracle_yaw_deg` let the oracle aim off the parked pose; the
     maneuver is a `PullOut` (forward leg, cusp, reverse in) only where no reverse-in maneuver
     exists and `dagger.oracle_pullout_m` allows one."""
-    from jparking.eval.planners import expert_sim_config
+    from jparking.sim.expert import expert_sim_config
     from jparking.sim import expert, vehicle
 
     if vehicle.collisions(scene, pose_xyyaw[None], cfg.sim, 0.0)[0]:

@@ -10,9 +10,9 @@ from jparking.config import load_config
 from jparking.data.reader import read_task
 from jparking.eval.closed_loop import make_episodes, resolve_episode, run_episodes
 from jparking.eval.metrics import closed_loop_metrics
-from jparking.eval.planners import LabelPlanner, Observation, expert_sim_config
+from jparking.eval.planners import LabelPlanner, Observation
 from jparking.geometry import se2_to_ego
-from jparking.sim.expert import plan_maneuver
+from jparking.sim.expert import expert_sim_config, plan_maneuver
 from jparking.sim.generate import write_task_folder
 
 REPO = Path(__file__).resolve().parents[2]

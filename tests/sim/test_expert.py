@@ -276,7 +276,7 @@ def test_with_the_steering_reserve_no_task_turns_at_the_cars_full_lock():
     default the shortest candidate turns at the car's own full lock in most lots."""
     import dataclasses
 
-    from jparking.eval.planners import EXPERT_STEER_RESERVE_DEG
+    from jparking.sim.expert import EXPERT_STEER_RESERVE_DEG
 
     reserved = dataclasses.replace(CFG, expert_steer_reserve=True)
     r_reserve = CFG.wheelbase / math.tan(math.radians(CFG.max_steer_deg - EXPERT_STEER_RESERVE_DEG))
