@@ -139,8 +139,7 @@ def resolve_episode(spec: EpisodeSpec, cfg: Config):
     reverse-in maneuver, so that every counted episode can be parked, trying the next
     attempt's lot when a lot offers none.
     """
-    from jparking.sim.expert import expert_sim_config
-    from jparking.sim.expert import plan_reverse_in, sample_start
+    from jparking.sim.expert import expert_sim_config, plan_reverse_in, sample_start
     from jparking.sim.generate import scene_seed
     from jparking.sim.scene import generate_scene
 

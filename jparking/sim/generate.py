@@ -125,16 +125,18 @@ def recovery_maneuver(scene, frames: np.ndarray, sim_cfg: SimConfig, rng: np.ran
         off = rng.uniform(-1.0, 1.0) * sim_cfg.recovery_offset_m
         turn = math.radians(rng.uniform(-1.0, 1.0) * sim_cfg.recovery_yaw_deg)
         start = np.array([x - math.sin(yaw) * off, y + math.cos(yaw) * off, float(wrap_angle(yaw + turn))])
-        man = expert.plan_maneuver(scene, start, planning_car(sim_cfg), rng=rng if sim_cfg.expert_variation else None)
+        man = expert_maneuver(scene, start, sim_cfg, rng)
         if man is not None and man.length >= 1.5:
             return start, man
     return None
 
 
-def planning_car(sim_cfg: SimConfig) -> SimConfig:
-    """The car the generator's expert plans for: with `sim.expert_steer_reserve`, the closed-loop
-    oracle's (`expert.expert_sim_config`), else the car itself."""
-    return expert.expert_sim_config(sim_cfg) if sim_cfg.expert_steer_reserve else sim_cfg
+def expert_maneuver(scene, start, sim_cfg: SimConfig, rng: np.random.Generator):
+    """The generator's expert maneuver from `start` (or None): planned for the closed-loop
+    oracle's car (`expert.expert_sim_config`) with `sim.expert_steer_reserve`, else for the car
+    itself; with `rng`'s human-like draw unless `sim.expert_variation` is false."""
+    car = expert.expert_sim_config(sim_cfg) if sim_cfg.expert_steer_reserve else sim_cfg
+    return expert.plan_maneuver(scene, start, car, rng=rng if sim_cfg.expert_variation else None)
 
 
 def plan_task(spec: TaskSpec, sim_cfg: SimConfig, max_starts: int = 30, max_scenes: int = 20):
@@ -152,7 +154,7 @@ def plan_task(spec: TaskSpec, sim_cfg: SimConfig, max_starts: int = 30, max_scen
                 start = expert.sample_start(scene, rng, sim_cfg)
             except RuntimeError:
                 break
-            man = expert.plan_maneuver(scene, start, planning_car(sim_cfg), rng=rng if sim_cfg.expert_variation else None)
+            man = expert_maneuver(scene, start, sim_cfg, rng)
             if man is None:
                 continue
             frames = _frames(man, step)

@@ -273,12 +273,11 @@ def label_state(scene, pose_xyyaw: np.ndarray, cfg: Config):
     `dagger.oracle_lateral_m` / `oracle_yaw_deg` let the oracle aim off the parked pose; the
     maneuver is a `PullOut` (forward leg, cusp, reverse in) only where no reverse-in maneuver
     exists and `dagger.oracle_pullout_m` allows one."""
-    from jparking.sim.expert import expert_sim_config
     from jparking.sim import expert, vehicle
 
     if vehicle.collisions(scene, pose_xyyaw[None], cfg.sim, 0.0)[0]:
         return None, None, SKIP_REASONS[0]
-    d, sim_cfg = cfg.dagger, expert_sim_config(cfg.sim)
+    d, sim_cfg = cfg.dagger, expert.expert_sim_config(cfg.sim)
     man, offset = expert.plan_near_goal(scene, pose_xyyaw, sim_cfg, d.oracle_lateral_m, d.oracle_yaw_deg)
     if man is None and d.oracle_pullout_m > 0:
         man, offset = expert.plan_pullout(scene, pose_xyyaw, sim_cfg, d.oracle_pullout_m, d.oracle_lateral_m,
