@@ -242,6 +242,12 @@ class ModelConfig:
     # square target leaves to the cameras; trained with weight train.heading_weight, its angle
     # error scored in validation (docs/metrics.md). The planner does not read it.
     heading_head: bool = False
+    # What the heading head reads (jparking's): "fused", the map above, where the target's
+    # position already tells much of the heading; "camera", the camera path's encoded map before
+    # the target is fused in, so that only the images can answer. From the images alone the
+    # target's row is unknown (the rows either side of the aisle point opposite ways), so the
+    # camera head predicts the slot's axis, (cos 2ψ, sin 2ψ) (docs/design.md §4.7).
+    heading_head_input: Literal["fused", "camera"] = "fused"
 
     def __post_init__(self):
         _positive(self, "bev_channels", "aspp_channels", "bev_down_sample", "bev_encoder_size",

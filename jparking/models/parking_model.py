@@ -9,6 +9,7 @@ C channels, T tokens, P points (30), V vocabulary.
     fused ─→ memory ─→ trajectory_decoder (tokens) or the GRU baseline (points)
     camera BEV ─ bev_seg_head (model.bev_seg_head only) ─→ BEV logits (B, 200, 200, 3)
     fused ─ heading_head (model.heading_head only) ─→ the parked heading's (cos, sin) (B, 2)
+      (or the camera path's encoded map ─→ the slot axis's (cos 2ψ, sin 2ψ), heading_head_input: camera)
 
 Public API:
     model = ParkingModel(cfg)
@@ -91,7 +92,8 @@ class BevSegHead(nn.Module):
 
 class HeadingHead(nn.Module):
     """Fused BEV map (B, X', Y', C) → (B, 2) float32, the parked heading's (cos, sin) in the ego
-    frame: 1×1 conv to 8 channels, flatten, Dense 64, ReLU, Dense 2."""
+    frame (or, on the camera path's encoded map, the slot axis's (cos 2ψ, sin 2ψ)): 1×1 conv to
+    8 channels, flatten, Dense 64, ReLU, Dense 2."""
 
     dtype: Any = jnp.float32
     kernels: str = "xla"  # jparking.kernels
@@ -148,8 +150,8 @@ class ParkingModel(nn.Module):
         return self.encode_with_bev(images, intrinsics, extrinsics, target, train)[0]
 
     def encode_with_bev(self, images, intrinsics, extrinsics, target, train: bool = False):
-        """(fused BEV map, camera BEV map (B, X, Y, Z·C), depth logits (B, N, h, w, D) or None) of
-        `encode`."""
+        """(fused BEV map, camera BEV map (B, X, Y, Z·C), depth logits (B, N, h, w, D) or None,
+        the camera path's encoded map (B, X', Y', C) before fusion) of `encode`."""
         m = self.cfg.model
         bev, depth = self.lss_bev_model(normalise_images(images, self.cfg.data), intrinsics, extrinsics, train)
         noise = self.make_rng("noise") if (train and m.add_noise_to_target) else None
@@ -162,19 +164,19 @@ class ParkingModel(nn.Module):
             fused = self.bev_concat(tgt_feat, cam_feat, train)
         else:
             fused = fuse_plus(tgt_feat, cam_feat)
-        return fused, bev, depth
+        return fused, bev, depth, cam_feat
 
     def memory(self, fused_bxyc: jax.Array) -> jax.Array:
         return memory_from_fused(fused_bxyc, self.cfg.model.memory_layout)
 
     def __call__(self, batch: dict[str, jax.Array], train: bool = False) -> dict[str, jax.Array]:
-        fused, bev, depth = self.encode_with_bev(batch["images"], batch["intrinsics"], batch["extrinsics"],
-                                                 model_target(self.cfg, batch), train)
+        fused, bev, depth, cam_feat = self.encode_with_bev(batch["images"], batch["intrinsics"], batch["extrinsics"],
+                                                           model_target(self.cfg, batch), train)
         extra = {"bev_logits": self.bev_seg_head(bev, train)} if self.cfg.model.bev_seg_head else {}
         if depth is not None:
             extra["depth_logits"] = depth
         if self.cfg.model.heading_head:
-            extra["heading"] = self.heading_head(fused)
+            extra["heading"] = self.heading_head(fused if self.cfg.model.heading_head_input == "fused" else cam_feat)
         if self.cfg.model.decoder_method == "gru":
             return {"points": self.trajectory_decoder(fused, train), **extra}
         logits, _ = self.trajectory_decoder(batch["tokens"][:, :-1], self.memory(fused), None, train)

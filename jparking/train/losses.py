@@ -23,7 +23,8 @@ lift's D depth logits against k, averaged over those cells of the batch; the obj
 
 Heading loss (`model.heading_head`): ‖h − (cos ψ, sin ψ)‖² of the head's output h and the
 parked heading ψ in the ego frame (`target_yaw`), averaged over the batch; the objective adds
-`train.heading_weight` × that.
+`train.heading_weight` × that. With `model.heading_head_input: camera` the head predicts the
+slot's axis: ‖h − (cos 2ψ, sin 2ψ)‖², and its angle error is half that of the doubled angle.
 """
 
 from __future__ import annotations
@@ -86,14 +87,21 @@ def bev_seg_per_sample(cfg: Config, out: dict, batch: dict) -> tuple[jax.Array, 
     return jnp.sum(ce * w, axis=(1, 2)), jnp.sum(w, axis=(1, 2))
 
 
-def heading_per_sample(out: dict, batch: dict) -> tuple[jax.Array, jax.Array]:
+def heading_per_sample(out: dict, batch: dict, axial: bool = False) -> tuple[jax.Array, jax.Array]:
     """(squared error (B,) of the heading head's (cos, sin) against the parked heading's, the
-    angle between the two (B,) in degrees)."""
-    yaw = batch["target_yaw"].astype(jnp.float32)
+    angle between the two (B,) in degrees). `axial`: against the axis (cos 2ψ, sin 2ψ), a heading
+    and its opposite alike, with the angle error that of the axes (half the doubled angle's)."""
+    factor = 2.0 if axial else 1.0
+    angle = factor * batch["target_yaw"].astype(jnp.float32)
     pred = out["heading"].astype(jnp.float32)
-    se = jnp.square(pred[:, 0] - jnp.cos(yaw)) + jnp.square(pred[:, 1] - jnp.sin(yaw))
-    diff = jnp.arctan2(pred[:, 1], pred[:, 0]) - yaw
-    return se, jnp.degrees(jnp.abs(jnp.arctan2(jnp.sin(diff), jnp.cos(diff))))
+    se = jnp.square(pred[:, 0] - jnp.cos(angle)) + jnp.square(pred[:, 1] - jnp.sin(angle))
+    diff = jnp.arctan2(pred[:, 1], pred[:, 0]) - angle
+    return se, jnp.degrees(jnp.abs(jnp.arctan2(jnp.sin(diff), jnp.cos(diff)))) / factor
+
+
+def heading_axial(cfg: Config) -> bool:
+    """Whether the heading head predicts the slot's axis (it reads the camera path only)."""
+    return cfg.model.heading_head_input == "camera"
 
 
 def depth_bins_of(cfg: Config, depth_m: jax.Array) -> tuple[jax.Array, jax.Array]:
@@ -131,7 +139,7 @@ def loss_terms(cfg: Config, out: dict, batch: dict) -> dict[str, jax.Array]:
         terms["depth_loss"] = jnp.sum(depth_total) / jnp.maximum(jnp.sum(depth_count), 1.0)
         terms["loss"] = terms["loss"] + cfg.train.depth_weight * terms["depth_loss"]
     if cfg.model.heading_head:
-        terms["heading_loss"] = jnp.mean(heading_per_sample(out, batch)[0])
+        terms["heading_loss"] = jnp.mean(heading_per_sample(out, batch, heading_axial(cfg))[0])
         terms["loss"] = terms["loss"] + cfg.train.heading_weight * terms["heading_loss"]
     return terms
 

@@ -128,7 +128,7 @@ def make_eval_step(cfg: Config, model: ParkingModel):
             _, scored = losses.depth_bins_of(cfg, batch["depth_gt"].astype(jnp.float32))
             res["depth_scored"] = jnp.where(scored, batch["depth_gt"], 0.0)  # 0: not scored (drawn grey)
         if cfg.model.heading_head:
-            res["heading_se"], res["heading_err_deg"] = losses.heading_per_sample(out, batch)
+            res["heading_se"], res["heading_err_deg"] = losses.heading_per_sample(out, batch, losses.heading_axial(cfg))
         return res
 
     return eval_step

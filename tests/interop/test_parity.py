@@ -61,7 +61,7 @@ def run_parity(variant: str, image_hw: tuple[int, int], seed: int = 0) -> dict:
     inter = inter["intermediates"]
     feat, depth = inter["lss_bev_model"]["cam_encoder"]["__call__"][0]
     bev = inter["lss_bev_model"]["__call__"][0][0]  # (camera BEV, depth logits)
-    fused = inter["encode_with_bev"][0][0]  # (fused, camera BEV, depth logits)
+    fused = inter["encode_with_bev"][0][0]  # (fused, camera BEV, depth logits, encoded camera map)
     nchw = lambda x: np.transpose(np.asarray(x), (0, 3, 1, 2))
     errs = {"camera feature": rel_err(nchw(feat), ref["feat"]), "bev": rel_err(nchw(bev), ref["bev"]),
             "fused": rel_err(nchw(fused), ref["fused"])}

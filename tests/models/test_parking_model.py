@@ -130,6 +130,31 @@ def test_bev_seg_head_adds_only_its_own_parameters():
     assert out["bev_logits"].shape == (2, 200, 200, 3) and out["bev_logits"].dtype == jnp.float32
 
 
+def test_camera_heading_head_reads_the_images_only(tiny_cfg):
+    """`heading_head_input: camera`: the head's output does not move when only the target does
+    (it reads the camera path before the target is fused in) and moves with the images; on the
+    fused map (the default) the same change of target moves it. Random images and variables,
+    two targets 3 m apart."""
+    rng = np.random.default_rng(0)
+    batch = dummy_batch(tiny_cfg, 1)
+    h, w = tiny_cfg.data.image_size
+    images = jnp.asarray(rng.uniform(-1, 1, (1, 4, h, w, 3)), jnp.float32)
+    batch = {**batch, "images": images, "target": jnp.asarray([[-4.0, 2.0]], jnp.float32)}
+    moved_target = {**batch, "target": jnp.asarray([[-4.0, -1.0]], jnp.float32)}
+    other_images = {**batch, "images": jnp.flip(images, axis=3)}
+    outs = {}
+    for where in ("camera", "fused"):
+        cfg = load_config(ROOT / "configs" / "tiny.yaml", ["model.heading_head=true", "train.heading_weight=1.0",
+                                                           f"model.heading_head_input={where}"])
+        variables = init_variables(cfg, jax.random.key(1), 1)
+        apply = jax.jit(lambda v, b, cfg=cfg: ParkingModel(cfg).apply(v, b, train=False)["heading"])
+        outs[where] = [np.asarray(apply(variables, b)) for b in (batch, moved_target, other_images)]
+    cam, fused = outs["camera"], outs["fused"]
+    np.testing.assert_array_equal(cam[0], cam[1])
+    assert np.abs(cam[2] - cam[0]).max() > 1e-4
+    assert np.abs(fused[1] - fused[0]).max() > 1e-4
+
+
 def test_planners_of_one_network_share_one_plan_function():
     """One jitted function (so one compilation per input shape) per network and process: the
     roll-outs, the per-round and the held-out evaluations of a closed-loop learning run differ

@@ -74,6 +74,28 @@ def test_heading_loss_and_angle_error_by_hand():
     np.testing.assert_allclose(np.asarray(err), [0.0, 170.0, 1.0], atol=1e-3)
 
 
+def test_axial_heading_loss_by_hand():
+    """The camera head's axis: a parked heading ψ and ψ + 180° are the same axis (cos 2ψ, sin 2ψ).
+    For 90° and −90° the axis is (−1, 0): a prediction of (−1, 0) is exact for both; for 0° the
+    axis is (1, 0), and (0, 1) is 1 off in each of cos and sin (squared error 2) and 90° off in
+    the doubled angle, so 45° off as an axis; (1, 0) for 170° (the axis of −10°) is 20° off
+    doubled, 10° as an axis."""
+    yaw = np.radians([90.0, -90.0, 0.0, 170.0]).astype(np.float32)
+    pred = np.array([[-1.0, 0.0], [-1.0, 0.0], [0.0, 1.0], [1.0, 0.0]], np.float32)
+    se, err = heading_per_sample({"heading": jnp.asarray(pred)}, {"target_yaw": jnp.asarray(yaw)}, axial=True)
+    c, s = math.cos(math.radians(340.0)), math.sin(math.radians(340.0))
+    np.testing.assert_allclose(np.asarray(se), [0.0, 0.0, 2.0, (1.0 - c) ** 2 + s ** 2], atol=1e-5)
+    np.testing.assert_allclose(np.asarray(err), [0.0, 0.0, 45.0, 10.0], atol=1e-3)
+    # the objective of a camera head scores the axis: heading_weight × the mean axial error
+    cfg = from_dict({"model": {"heading_head": True, "heading_head_input": "camera"}, "train": {"heading_weight": 0.5}})
+    tokens = np.full((4, 8), cfg.data.pad, np.int32)  # no token scored: the objective is the heading term
+    batch = {"target_yaw": jnp.asarray(yaw), "tokens": jnp.asarray(tokens)}
+    out = {"heading": jnp.asarray(pred), "logits": jnp.zeros((4, 7, cfg.data.vocab_size))}
+    terms = loss_terms(cfg, out, batch)
+    np.testing.assert_allclose(float(terms["heading_loss"]), np.mean(np.asarray(se)), rtol=1e-5)
+    np.testing.assert_allclose(float(terms["loss"]), 0.5 * np.mean(np.asarray(se)), rtol=1e-5)
+
+
 def test_depth_loss_by_hand():
     """d_bound (1, 4, 1): bins at 1, 2, 3 m. True depths 2.2 m (bin 1), 0.6 m (bin 0: 0.6 rounds
     to it), 0 (sky: not scored), 3.6 m (bin 3: beyond the last, not scored); the first sample's
