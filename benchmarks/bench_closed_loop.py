@@ -41,7 +41,7 @@ def main(argv=None) -> int:
     p.add_argument("--planners", nargs="+", default=["expert", "model"], choices=("expert", "model"))
     p.add_argument("--timeout", type=float, help="episode time-out (s); default: the config's")
     p.add_argument("--workdir", help="a trained run: its best checkpoint and config (default: random weights)")
-    p.add_argument("--blind-check", choices=("sky", "blank"), help="run every episode again, ablated")
+    p.add_argument("--blind-check", choices=("sky", "blank", "other-lot"), help="run every episode again, ablated")
     p.add_argument("--texture-cache", type=int, nargs="+", default=[None], metavar="N",
                    help="lots whose textures a process keeps (default: renderer.TEXTURE_CACHE)")
     p.add_argument("--repeat", type=int, default=1, help="evaluations per setting in this process")

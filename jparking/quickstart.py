@@ -1,7 +1,7 @@
 """The main job: synthetic data -> train -> learn in closed loop -> evaluate, on the embedded default.
 
     python -m jparking.quickstart [--config configs/quickstart.yaml] [--workdir runs/quickstart]
-                                  [--episodes N] [--blind-check sky|blank|none] [--set section.key=value ...]
+                                  [--episodes N] [--blind-check sky|blank|other-lot|none] [--set section.key=value ...]
                                   [--no-progress]
 
 Installed, `jparking-quickstart [...]` is the same command.
@@ -39,7 +39,7 @@ def main(argv=None) -> int:
     ap.add_argument("--config", default=str(REPO_CONFIG))
     ap.add_argument("--workdir", default="runs/quickstart")
     ap.add_argument("--episodes", type=int, default=None, help="closed-loop episodes (default: eval.episodes)")
-    ap.add_argument("--blind-check", default="sky", choices=("sky", "blank", "none"),
+    ap.add_argument("--blind-check", default="sky", choices=("sky", "blank", "other-lot", "none"),
                     help="also run every episode with the cameras ablated (default: sky; none: skip)")
     ap.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE")
     ap.add_argument("--no-progress", action="store_true", help="no progress bars (logs of background jobs)")

@@ -24,6 +24,7 @@ from pathlib import Path
 
 from jparking.config import load_config
 from jparking.errors import UserError
+from jparking.eval.closed_loop import ABLATIONS
 from jparking.eval.planners import PLANNERS
 from jparking.geometry import load_camera_config
 
@@ -46,10 +47,11 @@ def parse_args(argv=None) -> tuple[argparse.ArgumentParser, argparse.Namespace]:
                         "to report) or val (validation worlds, to compare recipes and settings on "
                         "without touching the worlds the figures are reported on)")
     p.add_argument("--open-loop", action="store_true", help="also L2/Hausdorff/Fourier on the validation split")
-    p.add_argument("--ablate", choices=("blank", "sky"),
-                   help="evaluate with the cameras ablated: blank (black images) or sky (every camera "
-                        "pitched to -85°); the network keeps the nominal calibration")
-    p.add_argument("--blind-check", choices=("blank", "sky"),
+    p.add_argument("--ablate", choices=ABLATIONS[1:],
+                   help="evaluate with the cameras ablated: blank (black images), sky (every camera "
+                        "pitched to -85°) or other-lot (another lot's expert maneuver, as far along as the "
+                        "car has driven); the network keeps the nominal calibration")
+    p.add_argument("--blind-check", choices=ABLATIONS[1:],
                    help="also run every episode with this ablation and report the blind figures and the "
                         "paired difference sighted − blind")
     p.add_argument("--camera-config", metavar="RIG.json",

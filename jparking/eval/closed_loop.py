@@ -16,8 +16,11 @@ one call; `run_episodes` is what each worker process runs.
 
 Camera ablation (`EpisodeSpec.ablation`, docs/metrics.md): "blank" hands the planner black
 images (every pixel 0) instead of renders; "sky" renders with `sky_camera_config`, the rig with
-every camera pitched to SKY_PITCH_DEG (looking up, no ground in view). Nothing else changes:
-the planner's camera matrices stay those of the nominal rig, and the scene, start, target,
+every camera pitched to SKY_PITCH_DEG (looking up, no ground in view); "other-lot" shows the
+views of another lot of the same scene type (`other_lot_spec`) from the poses of that lot's
+expert maneuver, each taken as far along it as the car has driven: real views of a parking
+maneuver, as in training, that say nothing of this episode's lot. Nothing else changes: the
+planner's camera matrices stay those of the nominal rig, and the scene, start, target,
 odometry and controller are those of the sighted episode.
 """
 
@@ -45,10 +48,13 @@ FRAME_HZ = 2.0
 FRAME_SCALE = 0.5
 
 # Camera ablations: "none" (the cameras as they are), "blank" (black images), "sky" (the rig
-# pitched to look at the sky).
-ABLATIONS = ("none", "blank", "sky")
+# pitched to look at the sky), "other-lot" (another lot's expert maneuver).
+ABLATIONS = ("none", "blank", "sky", "other-lot")
 # Pitch of every camera of the sky rig (degrees; the rig's convention: positive looks down).
 SKY_PITCH_DEG = -85.0
+# The other-lot ablation's lot: the drawn episode of this index offset, a lot that no evaluated
+# episode of fewer episodes has.
+OTHER_LOT_INDEX_OFFSET = 1_000_000
 
 
 def sky_camera_config(cam_cfg: dict) -> dict:
@@ -103,6 +109,16 @@ class EpisodeResult:
     # planner visited (what closed-loop learning labels).
     plan_poses: np.ndarray = field(default_factory=lambda: np.zeros((0, 4)))
     frames: list[tuple[float, np.ndarray, np.ndarray]] = field(default_factory=list)
+
+
+def other_lot_spec(spec: EpisodeSpec) -> EpisodeSpec:
+    """The episode whose lot and expert maneuver the "other-lot" ablation shows `spec`'s planner:
+    the drawn episode (lot, start and expert maneuver, `resolve_episode`) of the same scene type,
+    side and split, index + OTHER_LOT_INDEX_OFFSET, from the same seed (a pinned lot: its scene
+    seed)."""
+    seed = spec.seed if spec.scene_seed is None else spec.scene_seed
+    return EpisodeSpec(index=spec.index + OTHER_LOT_INDEX_OFFSET, scene_type=spec.scene_type, seed=seed,
+                       side=spec.side, split=spec.split)
 
 
 def make_episodes(cfg: Config, episodes: int | None = None, scenes: Sequence[str] | None = None,
@@ -192,11 +208,19 @@ class _Episode:
         self.renderer = None
         cam_cfg = load_camera_config(cfg.sim.camera_config)
         self.render_size = render_size_for(cam_cfg, cfg.sim.render_size)
+        # "other-lot": the lot shown, its expert's poses and their distances from its start.
+        self.other_path = self.other_dist = None
+        self.distance = 0.0  # driven since the start (m, either direction)
         if (needs_images or record_frames) and spec.ablation != "blank":
             from jparking.sim.renderer import Renderer
             if spec.ablation == "sky":
                 cam_cfg = sky_camera_config(cam_cfg)
-            self.renderer = Renderer(self.scene, cam_cfg, render_size=self.render_size)
+            shown = self.scene
+            if spec.ablation == "other-lot":
+                shown, _, self.other_path = resolve_episode(other_lot_spec(spec), cfg)
+                steps = np.hypot(*np.diff(self.other_path[:, :2], axis=0).T)
+                self.other_dist = np.concatenate([[0.0], np.cumsum(steps)])
+            self.renderer = Renderer(shown, cam_cfg, render_size=self.render_size)
         self.record_frames = record_frames
         self.target_xy = np.asarray(self.scene.target_pose(), np.float64)[:2]
         self.target_yaw = float(self.scene.target_pose()[2])
@@ -213,6 +237,9 @@ class _Episode:
         if self.spec.ablation == "blank":
             w, h = self.render_size
             return np.zeros((len(CAMERAS), int(h), int(w), 3), np.uint8)
+        if self.other_path is not None:
+            k = min(int(np.searchsorted(self.other_dist, self.distance)), len(self.other_path) - 1)
+            return self.renderer.render(self.other_path[k])
         return self.renderer.render(self.car.pose)
 
     def observe(self, needs_images: bool) -> Observation:
@@ -247,6 +274,7 @@ class _Episode:
 
         cfg, car = self.cfg, self.car
         car.step(self.ctl.step(car.odometry, car.v, car.steer, cfg.sim.dt))
+        self.distance += abs(car.v) * cfg.sim.dt
         steps = int(round(car.time / cfg.sim.dt))
         if steps % max(int(round(1.0 / (TRACE_HZ * cfg.sim.dt))), 1) == 0:
             self.driven.append(car.pose)

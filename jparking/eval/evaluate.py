@@ -147,8 +147,8 @@ def run_evaluation(cfg: Config, planner_kind: str, variables, out_dir: str | Pat
     validation split under `data_dir`, and write the report into `out_dir`. Returns the report
     dict (jparking.eval.report).
 
-    ablation: what the cameras show the planner ("none", "blank", "sky"; closed_loop.py).
-    blind_check: "blank" or "sky" also runs every episode with that ablation and reports the
+    ablation: what the cameras show the planner ("none", "blank", "sky", "other-lot"; closed_loop.py).
+    blind_check: one of the ablations but "none" also runs every episode with that ablation and reports the
     blind figures and the paired difference sighted − blind (needs ablation "none")."""
     if ablation not in ABLATIONS:
         raise UserError(f"ablation = {ablation!r}: expected one of {list(ABLATIONS)}")

@@ -104,7 +104,8 @@ def _fmt(value, digits: int, ci=None) -> str:
 
 
 ABLATION_WORDS = {"blank": "blank images (every pixel 0)",
-                  "sky": "the sky rig (every camera pitched to -85°, looking up)"}
+                  "sky": "the sky rig (every camera pitched to -85°, looking up)",
+                  "other-lot": "another lot (its expert maneuver's views, as far along as the car has driven)"}
 RATE_KEYS = {r for r, _ in RATES}
 
 

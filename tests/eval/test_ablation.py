@@ -8,7 +8,8 @@ import pytest
 
 from jparking.config import load_config
 from jparking.eval import cli as evaluate
-from jparking.eval.closed_loop import SKY_PITCH_DEG, EpisodeSpec, run_episodes, sky_camera_config
+from jparking.eval.closed_loop import (SKY_PITCH_DEG, EpisodeSpec, other_lot_spec, resolve_episode, run_episodes,
+                                       sky_camera_config)
 from jparking.eval.planners import StraightLinePlanner
 from jparking.geometry import CAMERAS, load_camera_config
 from jparking.sim.renderer import Renderer
@@ -67,7 +68,7 @@ def test_ablation_changes_only_the_images_the_planner_gets():
     scene = generate_scene(SEED, "B", CFG.sim)
     spec = EpisodeSpec(0, "B", 0, scene_seed=SEED, start=_start(scene))
     runs = {}
-    for mode in ("none", "blank", "sky"):
+    for mode in ("none", "blank", "sky", "other-lot"):
         planner = LookingStraightLine()
         [res] = run_episodes([dataclasses.replace(spec, ablation=mode)], planner, CFG)
         runs[mode] = (planner.seen, res)
@@ -82,7 +83,7 @@ def test_ablation_changes_only_the_images_the_planner_gets():
     np.testing.assert_array_equal(first["sky"], sky.render(np.array(spec.start)))
     # Everything else the planner sees, and the episode itself, are those of the sighted run.
     ref_seen, ref = runs["none"]
-    for mode in ("blank", "sky"):
+    for mode in ("blank", "sky", "other-lot"):
         seen, res = runs[mode]
         assert len(seen) == len(ref_seen) > 0
         for o, r in zip(seen, ref_seen):
@@ -93,12 +94,49 @@ def test_ablation_changes_only_the_images_the_planner_gets():
         np.testing.assert_array_equal(res.driven, ref.driven)
 
 
+def test_other_lot_shows_another_lots_expert_maneuver_as_far_as_the_car_drove():
+    scene = generate_scene(SEED, "B", CFG.sim)
+    spec = EpisodeSpec(0, "B", 0, side=1, scene_seed=SEED, start=_start(scene), ablation="other-lot")
+    other = other_lot_spec(spec)
+    assert (other.scene_type, other.side, other.seed, other.scene_seed, other.start) == ("B", 1, SEED, None, None)
+    shown, other_start, path = resolve_episode(other, CFG)
+    assert shown.seed != scene.seed and path is not None and len(path) > 10
+    np.testing.assert_allclose(path[0], other_start, atol=1e-9)
+    planner = LookingStraightLine()
+    run_episodes([spec], planner, CFG)
+    renderer = Renderer(shown, load_camera_config(CFG.sim.camera_config), render_size=CFG.sim.render_size)
+    seen = planner.seen
+    np.testing.assert_array_equal(seen[0].images, renderer.render(path[0]))  # at rest: the other lot's start
+    # The straight-line planner drives straight: the distance driven is how far the car is from
+    # its start. Each later view is the other lot's expert pose that far along its maneuver
+    # (its poses lie every sim.path_step m; the odometry's sum of |v| dt within two of them).
+    step = CFG.sim.path_step
+    moved = [o for o in seen if np.hypot(*(o.pose[:2] - seen[0].pose[:2])) > 3 * step]
+    assert moved, "the car never moved"
+    for o in moved:
+        driven = float(np.hypot(*(o.pose[:2] - seen[0].pose[:2])))
+        k = int(round(driven / step))
+        candidates = [j for j in range(max(k - 2, 0), min(k + 3, len(path)))]
+        assert any(np.array_equal(o.images, renderer.render(path[j])) for j in candidates), driven
+    # None of it is this lot seen from the car.
+    own = Renderer(scene, load_camera_config(CFG.sim.camera_config), render_size=CFG.sim.render_size)
+    assert np.abs(seen[-1].images.astype(float) - own.render(seen[-1].pose).astype(float)).mean() > 10.0
+    # A drawn episode's other lot is of its own scene type and none of the first episodes' lots.
+    drawn = EpisodeSpec(2, "C", CFG.eval.seed, side=-1)
+    lots = {resolve_episode(EpisodeSpec(i, "C", CFG.eval.seed), CFG)[0].seed for i in range(3)}
+    other_scene = resolve_episode(other_lot_spec(drawn), CFG)[0]
+    assert other_scene.scene_type == "C" and other_scene.seed not in lots
+
+
 def test_bad_ablation_is_a_clear_error(tmp_path, capsys):
     with pytest.raises(ValueError, match="ablation = 'dark'"):
         EpisodeSpec(0, "A", 0, ablation="dark")
     rc = evaluate.main(["--planner", "expert", "--config", "configs/tiny.yaml", "--ablate", "sky",
                         "--out", str(tmp_path)])
     assert rc == 2 and "--ablate needs --planner model" in capsys.readouterr().err
+    rc = evaluate.main(["--planner", "expert", "--config", "configs/tiny.yaml", "--blind-check", "other-lot",
+                        "--out", str(tmp_path)])
+    assert rc == 2 and "--blind-check needs --planner model" in capsys.readouterr().err
     rc = evaluate.main(["--workdir", str(tmp_path), "--ablate", "blank", "--blind-check", "sky",
                         "--out", str(tmp_path)])
     assert rc == 2 and "exclude each other" in capsys.readouterr().err
