@@ -1,7 +1,7 @@
 """The main job: synthetic data -> train -> learn in closed loop -> evaluate, on the embedded default.
 
     python -m jparking.quickstart [--config configs/quickstart.yaml] [--workdir runs/quickstart]
-                                  [--episodes N] [--blind-check sky|blank|other-lot|none] [--set section.key=value ...]
+                                  [--episodes N] [--blind-check other-lot|sky|blank|none] [--set section.key=value ...]
                                   [--no-progress]
 
 Installed, `jparking-quickstart [...]` is the same command.
@@ -17,7 +17,8 @@ the dataset is generated once (a task at a time, so an interrupted generation co
 training continues from its latest checkpoint, and the evaluation is redone only when the
 checkpoint or a closed-loop setting (eval.*, --episodes, --blind-check) changed.
 The evaluation runs every held-out episode twice, sighted and with the cameras ablated
-(--blind-check, default the sky rig), so that the report shows what the cameras are worth
+(--blind-check, default other-lot: another lot's views, the kind of images the network was
+trained on, of the wrong lot), so that the report shows what the cameras are worth
 (docs/metrics.md). Prints the Table-I-style report and the paths of the pictures.
 """
 
@@ -39,8 +40,8 @@ def main(argv=None) -> int:
     ap.add_argument("--config", default=str(REPO_CONFIG))
     ap.add_argument("--workdir", default="runs/quickstart")
     ap.add_argument("--episodes", type=int, default=None, help="closed-loop episodes (default: eval.episodes)")
-    ap.add_argument("--blind-check", default="sky", choices=("sky", "blank", "other-lot", "none"),
-                    help="also run every episode with the cameras ablated (default: sky; none: skip)")
+    ap.add_argument("--blind-check", default="other-lot", choices=("other-lot", "sky", "blank", "none"),
+                    help="also run every episode with the cameras ablated (default: other-lot; none: skip)")
     ap.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE")
     ap.add_argument("--no-progress", action="store_true", help="no progress bars (logs of background jobs)")
     args = ap.parse_args(argv)

@@ -50,6 +50,7 @@ def test_quickstart_runs_end_to_end_and_resumes(tmp_path):
     assert not BAR.search(r.stderr), r.stderr[-3000:]  # generation, training, roll-outs, evaluation
     report = json.loads((wd / "eval" / "report.json").read_text())
     assert report["overall"]["episodes"] == 2 and len(report["episodes"]) == 2
+    assert report["meta"]["blind_check"] == "other-lot" and len(report["blind"]["episodes"]) == 2
     assert {e["outcome"] for e in report["episodes"]} <= {"success", "violation", "no_slot", "collision", "timeout"}
     assert "Table I" in out and "PSR" in out and "wall time" in out
     pictures = [line.strip() for line in out.splitlines() if line.strip().endswith((".png", ".gif"))]

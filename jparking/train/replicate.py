@@ -1,7 +1,7 @@
 """One recipe trained several times: the spread between trainings, measured.
 
     python -m jparking.train.replicate --config configs/quickstart.yaml --workdir runs/recipe \\
-        --seeds 16 31 37 [--episodes 150] [--split val|test] [--seed S] [--blind-check sky|blank|other-lot|none] \\
+        --seeds 16 31 37 [--episodes 150] [--split val|test] [--seed S] [--blind-check other-lot|sky|blank|none] \\
         [--against OTHER_WORKDIR] [--set section.key=value ...] [--no-progress]
 
 Two trainings of one config that differ only in `train.seed` (or in the float rounding of
@@ -168,7 +168,7 @@ def evaluate_training(cfg: Config, workdir: Path, records: Sequence[dict], episo
 
 
 def replicate(cfg: Config, workdir: str | Path, seeds: Sequence[int], episodes: int | None = None,
-              split: str = "val", seed: int | None = None, blind_check: str | None = "sky",
+              split: str = "val", seed: int | None = None, blind_check: str | None = "other-lot",
               progress: bool = True) -> dict:
     """Train `cfg` once per training seed and evaluate each (module docstring); returns what
     replicate.json holds."""
@@ -262,8 +262,8 @@ def main(argv=None) -> int:
                     help="worlds to evaluate on: val (validation worlds, to compare recipes; default) or test "
                          "(held-out worlds, the figures to report)")
     ap.add_argument("--seed", type=int, help="seed of the first evaluation world (default: eval.seed)")
-    ap.add_argument("--blind-check", default="sky", choices=("sky", "blank", "other-lot", "none"),
-                    help="also run every episode with the cameras ablated (default: sky; none: skip)")
+    ap.add_argument("--blind-check", default="other-lot", choices=("other-lot", "sky", "blank", "none"),
+                    help="also run every episode with the cameras ablated (default: other-lot; none: skip)")
     ap.add_argument("--against", metavar="DIR",
                     help="another recipe's workdir (or its replicate.json), evaluated on the same episodes: "
                          "adds this recipe − that one, the difference of the means over trainings")

@@ -74,7 +74,7 @@ def test_two_trainings_on_one_dataset_evaluated_pooled_and_resumed(tmp_path, cap
     assert keys[0] == keys[1] and len(keys[0]) == 3
     assert all(r["meta"]["split"] == "val" and r["meta"]["seed"] == 5 for r in reports)
     for s, r, row in zip((1, 2), reports, rep["trainings"]):
-        assert row["train_seed"] == s and len(r["blind"]["episodes"]) == 3
+        assert row["train_seed"] == s and len(r["blind"]["episodes"]) == 3 and r["blind"]["ablation"] == "other-lot"
         records = [json.loads(line) for line in (wd / f"seed_{s}" / "metrics.jsonl").read_text().splitlines()]
         psrs = [rec["psr"] for rec in records]
         assert row["validation_worlds_psr"] == psrs
