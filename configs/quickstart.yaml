@@ -99,7 +99,8 @@ sim:
   workers: 2
 eval:
   # 50 per scene: a rate's 95% interval is about ±8 points overall, ±13 per scene. The
-  # quickstart runs each episode a second time with the sky rig (--blind-check). An episode
+  # quickstart runs each episode a second time with its cameras showing another lot's drive
+  # (--blind-check other-lot; its setup plans that lot's expert maneuver too). An episode
   # costs about 0.4 s of CPU to set up (lot, expert check, renderer textures) plus 0.015 s per
   # simulated second (renders, plans in batches of 8, control): 0.6-0.8 s for a 15-25 s park.
   episodes: 150
