@@ -199,6 +199,11 @@ class ModelConfig:
     # always 0: on a 0.4 m grid the default 0.5 m jitters nothing; 1.2 m gives up to ±2 cells.
     add_noise_to_target: bool = True
     target_noise_threshold: float = 0.5
+    # Training only (jparking's; 0 is the reference): the probability that a training sample's
+    # target map is all zeros, so that for that sample the plan to the slot can come from the
+    # images alone and the camera path must carry the slot to the decoder (modality dropout;
+    # docs/design.md §4.4). Evaluation and planning always see the target.
+    target_dropout: float = 0.0
     # How target and camera BEV features are fused: transformer "query", "plus" or "concat".
     fusion_method: Literal["query", "plus", "concat"] = "query"
     # Target-query transformer (docs/design.md §4.5): width, heads, layers, feed-forward, dropout.
@@ -257,7 +262,7 @@ class ModelConfig:
             if not getattr(self, name) > 0:
                 _fail(self, name, getattr(self, name), "a positive scale")
         for name in ("drop_connect_rate", "aspp_dropout", "query_en_dropout", "tf_de_dropout",
-                     "tf_de_embed_dropout"):
+                     "tf_de_embed_dropout", "target_dropout"):
             if not 0.0 <= getattr(self, name) < 1.0:
                 _fail(self, name, getattr(self, name), "a probability in [0, 1)")
         for name in ("bev_x_bound", "bev_y_bound", "bev_z_bound", "d_bound"):

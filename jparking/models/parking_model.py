@@ -63,7 +63,7 @@ from jparking.models.convs import Conv2d, torch_bn, torch_padding
 from jparking.models.fusion import BevConcat, BevQuery, fuse_plus
 from jparking.models.gru_decoder import GRUDecoder
 from jparking.models.lift_splat import LiftSplatShoot
-from jparking.models.target import target_heatmap
+from jparking.models.target import drop_targets, target_heatmap
 from jparking.sim.bev_map import NUM_CLASSES
 from jparking.models.trajectory_decoder import DecodeResult, TrajectoryDecoder, memory_from_fused
 from jparking.models import trajectory_decoder as _td
@@ -156,6 +156,8 @@ class ParkingModel(nn.Module):
         bev, depth = self.lss_bev_model(normalise_images(images, self.cfg.data), intrinsics, extrinsics, train)
         noise = self.make_rng("noise") if (train and m.add_noise_to_target) else None
         heat = target_heatmap(target, m, noise)
+        if train and m.target_dropout > 0:
+            heat = drop_targets(heat, m.target_dropout, self.make_rng("noise"))
         cam_feat = self.image_res_encoder(bev, train)
         tgt_feat = self.target_res_encoder(heat, train)
         if m.fusion_method == "query":

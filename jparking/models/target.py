@@ -10,6 +10,9 @@ the target cell. As in the reference's formulas (Python int casts, truncation to
   trunc(u·2T − T) cells per axis, u ~ U[0, 1), T = int(target_noise_threshold / res).
 Squares that reach past the border are clipped to the grid.
 
+`drop_targets` (training, `model.target_dropout`, jparking's) zeroes the whole map of a sample
+with that probability: the sample's plan must then come from the images.
+
 `target_shape: square_coverage` (jparking's option) draws the same square without rounding the
 target to its cell: each cell holds the share of its area inside the square of half-side
 (r + ½)·res centred on the target point itself, the product of its overlaps along x and y, so
@@ -107,3 +110,9 @@ def coverage_heatmap(target_b2: jax.Array, model: ModelConfig, noise_rng: jax.Ar
     over_x = _cell_overlap(point[:, 0], (r + 0.5) * res_x, model.bev_x_bound[0], res_x, nx)
     over_y = _cell_overlap(point[:, 1], (r + 0.5) * res_y, model.bev_y_bound[0], res_y, ny)
     return (over_x[:, :, None] * over_y[:, None, :])[..., None]
+
+
+def drop_targets(heat_bxy1: jax.Array, rate: float, rng: jax.Array) -> jax.Array:
+    """`heat_bxy1` with each sample's map, independently with probability `rate`, all zeros."""
+    keep = jax.random.bernoulli(rng, 1.0 - rate, (heat_bxy1.shape[0],))
+    return heat_bxy1 * keep[:, None, None, None].astype(heat_bxy1.dtype)

@@ -155,6 +155,32 @@ def test_camera_heading_head_reads_the_images_only(tiny_cfg):
     assert np.abs(fused[1] - fused[0]).max() > 1e-4
 
 
+def test_target_dropout_hides_the_target_in_training_only(tiny_cfg):
+    """model.target_dropout: at a rate that drops every sample's target map, the training
+    forward pass gives the same logits for two targets 3 m apart (same images, same rngs); at
+    rate 0 it does not; evaluation always reads the target."""
+    rng = np.random.default_rng(0)
+    h, w = tiny_cfg.data.image_size
+    batch = {**dummy_batch(tiny_cfg, 2), "images": jnp.asarray(rng.uniform(-1, 1, (2, 4, h, w, 3)), jnp.float32),
+             "target": jnp.asarray([[-4.0, 2.0], [-3.0, -2.0]], jnp.float32)}
+    moved = {**batch, "target": batch["target"] + jnp.asarray([0.0, -3.0], jnp.float32)}
+    rngs = {"dropout": jax.random.key(1), "noise": jax.random.key(2)}
+    out = {}
+    for rate in (0.0, 1.0 - 1e-7):
+        cfg = load_config(ROOT / "configs" / "tiny.yaml", [f"model.target_dropout={rate}"])
+        variables = init_variables(cfg, jax.random.key(1), 2)
+        model = ParkingModel(cfg)
+        train = jax.jit(lambda v, b, model=model: model.apply(v, b, train=True, rngs=rngs,
+                                                               mutable=["batch_stats"])[0]["logits"])
+        test = jax.jit(lambda v, b, model=model: model.apply(v, b, train=False)["logits"])
+        out[rate] = [np.asarray(f(variables, b)) for f in (train, test) for b in (batch, moved)]
+    dropped, kept = out[1.0 - 1e-7], out[0.0]
+    np.testing.assert_array_equal(dropped[0], dropped[1])
+    assert np.abs(kept[1] - kept[0]).max() > 1e-4
+    assert np.abs(dropped[3] - dropped[2]).max() > 1e-4
+    np.testing.assert_array_equal(dropped[2], kept[2])  # evaluation: the rate changes nothing
+
+
 def test_planners_of_one_network_share_one_plan_function():
     """One jitted function (so one compilation per input shape) per network and process: the
     roll-outs, the per-round and the held-out evaluations of a closed-loop learning run differ

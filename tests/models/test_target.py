@@ -52,3 +52,22 @@ def test_coverage_heatmap_holds_each_cells_share_of_the_square():
     c = -10.0 + (np.arange(40) + 0.5) * 0.5
     np.testing.assert_allclose([(heat.sum(1) * c).sum() / heat.sum(), (heat.sum(0) * c).sum() / heat.sum()],
                                [2.35, -0.55], atol=1e-5)
+
+
+def test_drop_targets_zeroes_whole_maps_at_the_rate():
+    """model.target_dropout: each sample's map is either all zeros or unchanged, zeroed with the
+    given probability (4000 samples at 0.3: within 4.5 standard deviations of 1200)."""
+    import jax
+
+    from jparking.models.target import drop_targets
+
+    m = dataclasses.replace(ModelConfig(), bev_x_bound=(-10.0, 10.0, 0.5), bev_y_bound=(-10.0, 10.0, 0.5))
+    targets = jnp.asarray(np.random.default_rng(0).uniform(-6, 6, (4000, 2)), jnp.float32)
+    heat = target_heatmap(targets, m)
+    out = np.asarray(drop_targets(heat, 0.3, jax.random.key(3)))
+    heat = np.asarray(heat)
+    zero = ~out.any(axis=(1, 2, 3))
+    np.testing.assert_array_equal(out[~zero], heat[~zero])
+    assert heat.any(axis=(1, 2, 3)).all()  # every map had ones to drop
+    sd = np.sqrt(4000 * 0.3 * 0.7)
+    assert abs(zero.sum() - 1200) < 4.5 * sd
