@@ -12,11 +12,11 @@ the GIF; the time includes building the planner (the model's compilation) and ev
 start-up, as a user of evaluate.py sees it. `--workdir` takes a trained run's best checkpoint
 (and its config) instead, so that the episodes drive as a real evaluation's do.
 
-`--blind-check sky` runs every episode a second time with the sky rig, as the quickstart's
-evaluation does; `--texture-cache N ...` times each number of lots whose textures a process
-keeps (`renderer.TEXTURE_CACHE`; 0: none, every renderer makes its own; with --workers 1: worker
-processes keep the default); `--repeat R` runs each
-evaluation R times in one process: the planners of a process share one compiled plan function
+`--blind-check MODE` (other-lot, the quickstart's; sky; blank) runs every episode a second time
+with the cameras ablated, as the quickstart's evaluation does; `--texture-cache N ...` times
+each number of lots whose textures a process keeps (`renderer.TEXTURE_CACHE`; 0: none, every
+renderer makes its own; with --workers 1: worker processes keep the default); `--repeat R` runs
+each evaluation R times in one process: the planners of a process share one compiled plan function
 (`make_plan_fn`), so only the first run compiles.
 """
 
@@ -31,6 +31,7 @@ import time
 from pathlib import Path
 
 from jparking.config import load_config
+from jparking.eval.closed_loop import ABLATIONS
 
 
 def main(argv=None) -> int:
@@ -41,7 +42,7 @@ def main(argv=None) -> int:
     p.add_argument("--planners", nargs="+", default=["expert", "model"], choices=("expert", "model"))
     p.add_argument("--timeout", type=float, help="episode time-out (s); default: the config's")
     p.add_argument("--workdir", help="a trained run: its best checkpoint and config (default: random weights)")
-    p.add_argument("--blind-check", choices=("sky", "blank", "other-lot"), help="run every episode again, ablated")
+    p.add_argument("--blind-check", choices=ABLATIONS[1:], help="run every episode again, ablated")
     p.add_argument("--texture-cache", type=int, nargs="+", default=[None], metavar="N",
                    help="lots whose textures a process keeps (default: renderer.TEXTURE_CACHE)")
     p.add_argument("--repeat", type=int, default=1, help="evaluations per setting in this process")

@@ -31,6 +31,7 @@ from pathlib import Path
 
 from jparking.config import command_config
 from jparking.errors import UserError
+from jparking.eval.closed_loop import ABLATIONS
 
 REPO_CONFIG = Path(__file__).resolve().parents[1] / "configs" / "quickstart.yaml"
 
@@ -40,7 +41,7 @@ def main(argv=None) -> int:
     ap.add_argument("--config", default=str(REPO_CONFIG))
     ap.add_argument("--workdir", default="runs/quickstart")
     ap.add_argument("--episodes", type=int, default=None, help="closed-loop episodes (default: eval.episodes)")
-    ap.add_argument("--blind-check", default="other-lot", choices=("other-lot", "sky", "blank", "none"),
+    ap.add_argument("--blind-check", default="other-lot", choices=(*ABLATIONS[1:], "none"),
                     help="also run every episode with the cameras ablated (default: other-lot; none: skip)")
     ap.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE")
     ap.add_argument("--no-progress", action="store_true", help="no progress bars (logs of background jobs)")

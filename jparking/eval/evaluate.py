@@ -148,8 +148,8 @@ def run_evaluation(cfg: Config, planner_kind: str, variables, out_dir: str | Pat
     dict (jparking.eval.report).
 
     ablation: what the cameras show the planner ("none", "blank", "sky", "other-lot"; closed_loop.py).
-    blind_check: one of the ablations but "none" also runs every episode with that ablation and reports the
-    blind figures and the paired difference sighted − blind (needs ablation "none")."""
+    blind_check: an ablation other than "none"; every episode runs again with it, and the report
+    gives the blind figures and the paired difference sighted − blind (needs ablation "none")."""
     if ablation not in ABLATIONS:
         raise UserError(f"ablation = {ablation!r}: expected one of {list(ABLATIONS)}")
     if blind_check is not None:

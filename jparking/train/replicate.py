@@ -39,6 +39,7 @@ from typing import Sequence
 
 from jparking.config import Config, command_config
 from jparking.errors import UserError
+from jparking.eval.closed_loop import ABLATIONS
 
 
 def link_dataset(src: Path, dst: Path) -> None:
@@ -262,7 +263,7 @@ def main(argv=None) -> int:
                     help="worlds to evaluate on: val (validation worlds, to compare recipes; default) or test "
                          "(held-out worlds, the figures to report)")
     ap.add_argument("--seed", type=int, help="seed of the first evaluation world (default: eval.seed)")
-    ap.add_argument("--blind-check", default="other-lot", choices=("other-lot", "sky", "blank", "none"),
+    ap.add_argument("--blind-check", default="other-lot", choices=(*ABLATIONS[1:], "none"),
                     help="also run every episode with the cameras ablated (default: other-lot; none: skip)")
     ap.add_argument("--against", metavar="DIR",
                     help="another recipe's workdir (or its replicate.json), evaluated on the same episodes: "

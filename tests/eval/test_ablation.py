@@ -116,7 +116,7 @@ def test_other_lot_shows_another_lots_expert_maneuver_as_far_as_the_car_drove():
     for o in moved:
         driven = float(np.hypot(*(o.pose[:2] - seen[0].pose[:2])))
         k = int(round(driven / step))
-        candidates = [j for j in range(max(k - 2, 0), min(k + 3, len(path)))]
+        candidates = range(max(k - 2, 0), min(k + 3, len(path)))
         assert any(np.array_equal(o.images, renderer.render(path[j])) for j in candidates), driven
     # None of it is this lot seen from the car.
     own = Renderer(scene, load_camera_config(CFG.sim.camera_config), render_size=CFG.sim.render_size)

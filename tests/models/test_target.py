@@ -2,11 +2,12 @@
 
 import dataclasses
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
 from jparking.config import ModelConfig
-from jparking.models.target import target_heatmap
+from jparking.models.target import drop_targets, target_heatmap
 
 
 def test_oriented_heatmap_marks_the_parked_car_rectangle():
@@ -57,10 +58,6 @@ def test_coverage_heatmap_holds_each_cells_share_of_the_square():
 def test_drop_targets_zeroes_whole_maps_at_the_rate():
     """model.target_dropout: each sample's map is either all zeros or unchanged, zeroed with the
     given probability (4000 samples at 0.3: within 4.5 standard deviations of 1200)."""
-    import jax
-
-    from jparking.models.target import drop_targets
-
     m = dataclasses.replace(ModelConfig(), bev_x_bound=(-10.0, 10.0, 0.5), bev_y_bound=(-10.0, 10.0, 0.5))
     targets = jnp.asarray(np.random.default_rng(0).uniform(-6, 6, (4000, 2)), jnp.float32)
     heat = target_heatmap(targets, m)
