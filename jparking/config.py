@@ -80,6 +80,12 @@ class DataConfig:
     # ImageNet normalisation applied after scaling pixels to [0, 1].
     image_mean: tuple[float, float, float] = (0.485, 0.456, 0.406)
     image_std: tuple[float, float, float] = (0.229, 0.224, 0.225)
+    # What the network does with each camera image after that normalisation: "imagenet" nothing
+    # more (the reference); "per_image" standardises it by its own mean and standard deviation
+    # over its pixels and channels, z = (x − mean) / (std + 1e-3), so that a dark, low-contrast
+    # view (an underground garage) reaches the encoder at the contrast of a sunlit one. Applied
+    # in the model (models.parking_model.normalise_images): training, evaluation and exports alike.
+    image_norm: Literal["imagenet", "per_image"] = "imagenet"
     # Decode worker processes of the grain pipeline (0: decode in the main process).
     num_workers: int = 2
     # Batches buffered ahead of the training step: by each worker process, and by the decoding
@@ -113,6 +119,7 @@ class DataConfig:
         _nonnegative(self, "num_workers", "prefetch_buffer")
         _positive(self, "read_threads")
         _in(self, "item_number", (2, 3))
+        _in(self, "image_norm", ("imagenet", "per_image"))
         if not 0.0 <= self.mirror_prob <= 1.0:
             _fail(self, "mirror_prob", self.mirror_prob, "a probability in [0, 1]")
         if not 0.0 <= self.color_jitter < 1.0:

@@ -178,6 +178,7 @@ def test_parkinge2e_process_dim_is_width_height(tmp_path):
     ("dagger: {states_per_failed_episode: -2}", r"dagger.states_per_failed_episode = -2: expected a non-negative"),
     ("dagger: {interpolate: 0}", r"dagger.interpolate = 0.0: expected a fraction in \(0, 1\]"),
     ("train: {ema_decay: 1}", r"train.ema_decay = 1.0: expected a number in \[0, 1\)"),
+    ("data: {image_norm: per_camera}", r"data.image_norm = 'per_camera': expected one of \['imagenet', 'per_image'\]"),
     ("dagger: {oracle_pullout_m: 2}",
      r"dagger.oracle_pullout_m = 2.0 with eval.plan_directions = 'reverse': expected eval.plan_directions = 'path'"),
 ])

@@ -105,15 +105,25 @@ class HeadingHead(nn.Module):
         return nn.Dense(2, dtype=self.dtype, name="fc2")(x).astype(jnp.float32)
 
 
+PER_IMAGE_EPS = 1e-3
+
+
 def normalise_images(images: jax.Array, data_cfg) -> jax.Array:
-    """uint8 RGB images (resized, as the input pipeline sends them: 4x fewer bytes than float32)
-    -> ImageNet-normalised float32, (v / 255 - mean) / std, on the device; float images are
-    taken as normalised already (the reference's convention) and pass unchanged."""
-    if images.dtype != jnp.uint8:
-        return images
-    mean = jnp.asarray(data_cfg.image_mean, jnp.float32)
-    std = jnp.asarray(data_cfg.image_std, jnp.float32)
-    return (images.astype(jnp.float32) / jnp.float32(255.0) - mean) / std
+    """(..., H, W, 3) uint8 RGB images (resized, as the input pipeline sends them: 4x fewer bytes
+    than float32) -> ImageNet-normalised float32, (v / 255 - mean) / std, on the device; float
+    images are taken as ImageNet-normalised already (the reference's convention). With
+    `data.image_norm: per_image` each image is then standardised by its own mean and standard
+    deviation over (H, W, 3): z = (x - mean) / (std + PER_IMAGE_EPS)."""
+    if images.dtype == jnp.uint8:
+        mean = jnp.asarray(data_cfg.image_mean, jnp.float32)
+        std = jnp.asarray(data_cfg.image_std, jnp.float32)
+        images = (images.astype(jnp.float32) / jnp.float32(255.0) - mean) / std
+    if data_cfg.image_norm == "per_image":
+        axes = (-3, -2, -1)
+        mu = jnp.mean(images, axis=axes, keepdims=True)
+        sd = jnp.std(images, axis=axes, keepdims=True)
+        images = (images - mu) / (sd + PER_IMAGE_EPS)
+    return images
 
 
 class ParkingModel(nn.Module):

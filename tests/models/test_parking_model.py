@@ -181,6 +181,40 @@ def test_target_dropout_hides_the_target_in_training_only(tiny_cfg):
     np.testing.assert_array_equal(dropped[2], kept[2])  # evaluation: the rate changes nothing
 
 
+def test_per_image_normalisation_by_hand_and_through_the_model(tiny_cfg):
+    """data.image_norm: per_image: uint8 images are ImageNet-normalised, then each image (one
+    camera of one sample) standardised over its pixels and channels, against numpy by hand; a
+    camera image changed by a contrast gain and an offset (float, already normalised) gives the
+    network the same input, so the same fused map, where the default's differs."""
+    from jparking.models.parking_model import PER_IMAGE_EPS, normalise_images
+
+    cfg = load_config(ROOT / "configs" / "tiny.yaml", ["data.image_norm=per_image"])
+    h, w = cfg.data.image_size
+    rng = np.random.default_rng(3)
+    raw = rng.integers(0, 256, size=(2, 4, h, w, 3), dtype=np.uint8)
+    x = (raw / 255.0 - np.array([0.485, 0.456, 0.406])) / np.array([0.229, 0.224, 0.225])
+    mu = x.mean(axis=(2, 3, 4), keepdims=True)
+    sd = x.std(axis=(2, 3, 4), keepdims=True)
+    got = np.asarray(normalise_images(jnp.asarray(raw), cfg.data))
+    np.testing.assert_allclose(got, (x - mu) / (sd + PER_IMAGE_EPS), rtol=1e-4, atol=1e-4)
+    np.testing.assert_allclose(got.mean(axis=(2, 3, 4)), 0.0, atol=1e-4)
+    np.testing.assert_allclose(got.std(axis=(2, 3, 4)), 1.0, atol=1e-3)
+
+    b = dummy_batch(cfg, 2)
+    images = jnp.asarray(x, jnp.float32)
+    dimmed = images.at[:, 1].set(0.25 * images[:, 1] - 1.5)  # the left camera: a quarter the contrast
+    fused = {}
+    for norm in ("per_image", "imagenet"):
+        c = load_config(ROOT / "configs" / "tiny.yaml", [f"data.image_norm={norm}"])
+        variables = init_variables(c, jax.random.key(1), 2)
+        enc = jax.jit(lambda v, im, c=c: ParkingModel(c).apply(v, im, b["intrinsics"], b["extrinsics"], b["target"],
+                                                               method=ParkingModel.encode))
+        fused[norm] = [np.asarray(enc(variables, im)) for im in (images, dimmed)]
+    np.testing.assert_allclose(fused["per_image"][1], fused["per_image"][0], rtol=1e-3, atol=1e-4)
+    moved = {k: np.abs(v[1] - v[0]).max() for k, v in fused.items()}
+    assert moved["imagenet"] > 1e-4 and moved["imagenet"] > 50 * moved["per_image"]
+
+
 def test_planners_of_one_network_share_one_plan_function():
     """One jitted function (so one compilation per input shape) per network and process: the
     roll-outs, the per-round and the held-out evaluations of a closed-loop learning run differ
