@@ -1,6 +1,7 @@
-# The longer recipe: the quickstart's network (configs/quickstart.yaml, the same sizes) on four
-# times the generated lots, and two closed-loop learning rounds of twice the roll-outs, chosen
-# on twice the validation-world episodes. 74 minutes on a 2-core AMD EPYC; run it as a background job:
+# The longer recipe: the quickstart's network as it was when this was measured (backbone width
+# 0.25, no depth supervision; configs/quickstart.yaml has moved on since) on four times the
+# generated lots, and two closed-loop learning rounds of twice the roll-outs, chosen on twice
+# the validation-world episodes. 74 minutes on a 2-core AMD EPYC; run it as a background job:
 #   nohup python -m jparking.quickstart --config configs/long.yaml --workdir runs/long --no-progress > long.log 2>&1 &
 # It parked 66.7% [58.8, 73.7] of 150 held-out episodes (docs/dagger.md, "The longer recipe").
 data:

@@ -17,9 +17,11 @@ data:
   # mirror_prob: 0.5
 model:
   backbone: efficientnet-b0
-  # Twice as wide (0.5) parked 4.2 points more on the validation split over three trainings, but
-  # as well with its cameras at the sky (docs/dagger.md, "A backbone twice as wide"): not taken.
-  backbone_width_scale: 0.25
+  # Twice the width of the earlier 0.25 (docs/dagger.md, "A backbone twice as wide"): over three
+  # trainings +3.0 points [+0.4, +5.6] on 900 paired validation-split and held-out episodes,
+  # askew stops -2.4 [-4.6, -0.2], at ~74 samples/s against ~79. Neither width parks less with
+  # its cameras showing another lot. The reference's full width (1.0): -2.0 [-5.5, +1.5] against 0.5.
+  backbone_width_scale: 0.5
   backbone_depth_scale: 0.34
   bev_channels: 16
   aspp_channels: 8
