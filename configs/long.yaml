@@ -1,9 +1,8 @@
-# The longer recipe: the quickstart's network as it was when this was measured (backbone width
-# 0.25, no depth supervision; configs/quickstart.yaml has moved on since) on four times the
-# generated lots, and two closed-loop learning rounds of twice the roll-outs, chosen on twice
-# the validation-world episodes. 74 minutes on a 2-core AMD EPYC; run it as a background job:
+# The longer recipe: configs/quickstart.yaml's network and training (the reasons for each of
+# its settings are given there) on four times the generated lots, and two closed-loop learning
+# rounds of twice the roll-outs, the round that stands for the run chosen on twice the
+# validation-world episodes. Run it as a background job:
 #   nohup python -m jparking.quickstart --config configs/long.yaml --workdir runs/long --no-progress > long.log 2>&1 &
-# It parked 66.7% [58.8, 73.7] of 150 held-out episodes (docs/dagger.md, "The longer recipe").
 data:
   source: synthetic
   image_size: [48, 96]
@@ -11,7 +10,7 @@ data:
   num_workers: 2
 model:
   backbone: efficientnet-b0
-  backbone_width_scale: 0.25
+  backbone_width_scale: 0.5
   backbone_depth_scale: 0.34
   bev_channels: 16
   aspp_channels: 8
@@ -30,6 +29,7 @@ model:
   tf_de_heads: 4
   tf_de_layers: 2
   tf_de_ff: 256
+  use_depth_distribution: true
   target_shape: square
 train:
   epochs: 6
@@ -38,18 +38,23 @@ train:
   val_every_epochs: 2
   log_every_steps: 10
   val_greedy_samples: 64
+  depth_weight: 1.0
 sim:
   render_size: [192, 108]
+  expert_steer_reserve: true
   train_tasks: 240
   val_tasks: 12
   workers: 2
 eval:
   episodes: 150
   workers: 1
+  trajectory_pub_frequency: 2.0
+  target_speed: 1.4
 dagger:
   rounds: 2
   rollout_episodes: 60
   states_per_episode: 3
-  # one epoch per round over an aggregate that grows by ~6000 samples a round
+  # one epoch per round over an aggregate four times the quickstart's
   epochs_per_round: 1
+  interpolate: 0.5
   eval_episodes: 60
