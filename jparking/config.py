@@ -343,6 +343,13 @@ class TrainConfig:
     log_every_steps: int = 10
     # Seed of parameters, dropout and the data order.
     seed: int = 16
+    # Warm start of a run that has no checkpoint of its own yet (a resumed run ignores it): a
+    # run directory (its best checkpoint) or a checkpoint step directory. Each parameter and
+    # BatchNorm statistic of this config's network that the checkpoint holds under the same name
+    # starts from the checkpoint's value (the same shape, or a clear error), the others from the
+    # fresh initialisation; the optimiser starts afresh at step 0. E.g. the planner trained on a
+    # camera path pretrained with planning_weight 0 (docs/design.md §5). "": none.
+    init_from: str = ""
     # Validation samples scored with free-running greedy decoding (0: all).
     val_greedy_samples: int = 64
     # Soft token labels (docs/design.md §4.7): in training each coordinate target is scored
@@ -361,6 +368,13 @@ class TrainConfig:
     # variables (evaluation, export and fine-tuning read it); the raw parameters travel in the
     # checkpoint's train part. 0: off (the reference's recipe: the last parameters).
     ema_decay: float = 0.0
+    # Weight of the planning loss (the token cross-entropy, or the GRU's squared error) in the
+    # objective. 0 trains the auxiliary heads below alone (depth, BEV segmentation, heading) and
+    # whatever of the network they reach: with the heading head on the camera map, the camera
+    # path by itself (a pretraining of it, docs/design.md §5). Such a run keeps its best
+    # checkpoints by the validation objective (the weighted auxiliary losses) instead of the
+    # planning loss.
+    planning_weight: float = 1.0
     # Weight of the BEV segmentation loss added to the token loss (model.bev_seg_head; 0 for
     # the reference's recipe, which has no such head).
     bev_seg_weight: float = 0.0
@@ -397,8 +411,8 @@ class TrainConfig:
             _fail(self, "learning_rate", self.learning_rate, "a positive number")
         if self.weight_decay < 0 or self.grad_clip_norm < 0:
             _fail(self, "weight_decay", (self.weight_decay, self.grad_clip_norm), "non-negative numbers")
-        _nonnegative(self, "bev_seg_weight", "heading_weight", "depth_weight", "token_label_sigma",
-                     "token_input_noise")
+        _nonnegative(self, "planning_weight", "bev_seg_weight", "heading_weight", "depth_weight",
+                     "token_label_sigma", "token_input_noise")
         if not 0 <= self.ema_decay < 1:
             _fail(self, "ema_decay", self.ema_decay, "a number in [0, 1) (0: off)")
         if not 0 < self.token_label_mix <= 1:
@@ -708,6 +722,11 @@ class Config:
             raise ConfigError(f"model.heading_head = {str(m.heading_head).lower()} with train.heading_weight = "
                               f"{self.train.heading_weight}: expected both on (weight > 0) or both off "
                               "(the head is trained by that loss alone)")
+        t = self.train
+        if t.planning_weight == 0 and not (t.bev_seg_weight > 0 or t.depth_weight > 0 or t.heading_weight > 0):
+            raise ConfigError("train.planning_weight = 0 with no auxiliary loss (train.depth_weight, "
+                              "bev_seg_weight and heading_weight all 0): nothing would be trained; give one "
+                              "of them a weight > 0")
         if m.fusion_method == "query" and m.query_en_dim != m.fused_channels:
             raise ConfigError(f"model.query_en_dim = {m.query_en_dim}: expected the fused channels "
                               f"bev_encoder_channels[-1] = {m.fused_channels}")

@@ -152,6 +152,50 @@ def restore_variables(step_dir: str | Path, abstract, what: str = "the config's 
     return variables
 
 
+def restore_matching(source: str | Path, fresh) -> tuple[Any, list[str], list[str]]:
+    """The variables `fresh` with the values a checkpoint holds under the same names.
+
+    `source` is a run directory (its best checkpoint) or a checkpoint step directory; `fresh`
+    a freshly initialised variables tree (its shapes, dtypes and shardings are what is restored
+    onto). Returns (variables, the names taken from the checkpoint, the names kept fresh). A
+    name of both with another shape, or a checkpoint with none of them, is a UserError.
+    """
+    src = Path(source)
+    if (src / "checkpoints").is_dir():
+        step_dir = resolve_checkpoint(src, "best")
+    elif (src / "variables").is_dir():
+        step_dir = src.absolute()
+    else:
+        raise FileNotFoundError(f"train.init_from {source}: expected a run directory (holding checkpoints/) or a "
+                                "checkpoint step directory (holding variables/)")
+    keystr = jax.tree_util.keystr
+    have, treedef = jax.tree_util.tree_flatten_with_path(fresh)
+    have = {keystr(p): x for p, x in have}
+    ckptr = ocp.StandardCheckpointer()
+    try:
+        saved = ckptr.metadata(step_dir / "variables")
+        saved = getattr(saved, "item_metadata", saved)  # orbax's StepMetadata, or the tree itself
+        saved_leaves, saved_def = jax.tree_util.tree_flatten_with_path(saved)
+        shapes = {keystr(p): (tuple(m.shape), m.dtype) for p, m in saved_leaves}
+        for name, x in have.items():
+            if name in shapes and shapes[name][0] != tuple(x.shape):
+                raise UserError(f"train.init_from {source}: {name} has shape {shapes[name][0]} in {step_dir}, "
+                                f"this config's network expects {tuple(x.shape)}")
+        taken = [n for n in have if n in shapes]
+        if not taken:
+            raise UserError(f"train.init_from {source}: {step_dir} holds none of this config's network's arrays")
+        # the whole saved tree, the shared arrays onto the fresh ones' shardings and dtypes
+        target = saved_def.unflatten([
+            jax.ShapeDtypeStruct(have[n].shape, have[n].dtype, sharding=have[n].sharding) if n in have
+            else jax.ShapeDtypeStruct(*shapes[n]) for n in shapes])
+        got = ckptr.restore(step_dir / "variables", target)
+    finally:
+        ckptr.close()
+    got = {keystr(p): v for p, v in jax.tree_util.tree_flatten_with_path(got)[0]}
+    merged = treedef.unflatten([got[n] if n in got else x for n, x in have.items()])
+    return merged, taken, [n for n in have if n not in got]
+
+
 def _check_shapes(abstract, restored, where) -> None:
     a = jax.tree_util.tree_flatten_with_path(abstract)[0]
     r = jax.tree_util.tree_flatten_with_path(restored)[0]

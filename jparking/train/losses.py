@@ -25,6 +25,10 @@ Heading loss (`model.heading_head`): ‖h − (cos ψ, sin ψ)‖² of the head'
 parked heading ψ in the ego frame (`target_yaw`), averaged over the batch; the objective adds
 `train.heading_weight` × that. With `model.heading_head_input: camera` the head predicts the
 slot's axis: ‖h − (cos 2ψ, sin 2ψ)‖², and its angle error is half that of the doubled angle.
+
+The objective: `train.planning_weight` × the token (or GRU) loss + the weighted auxiliary losses
+above; planning_weight 0 trains the auxiliary heads alone (`objective_of` gives the same sum of
+validation figures).
 """
 
 from __future__ import annotations
@@ -129,7 +133,7 @@ def loss_terms(cfg: Config, out: dict, batch: dict) -> dict[str, jax.Array]:
     bev_seg_weight), with the depth loss 'depth_loss' (unweighted by depth_weight), with the
     heading head 'heading_loss' (unweighted by heading_weight)}."""
     total, weight = per_sample_loss(cfg, out, batch, cfg.train.token_label_sigma, cfg.train.token_label_mix)
-    terms = {"loss": jnp.sum(total) / jnp.maximum(jnp.sum(weight), 1.0)}
+    terms = {"loss": cfg.train.planning_weight * jnp.sum(total) / jnp.maximum(jnp.sum(weight), 1.0)}
     if cfg.model.bev_seg_head:
         seg_total, seg_weight = bev_seg_per_sample(cfg, out, batch)
         terms["bev_seg_loss"] = jnp.sum(seg_total) / jnp.maximum(jnp.sum(seg_weight), 1e-9)
@@ -142,6 +146,14 @@ def loss_terms(cfg: Config, out: dict, batch: dict) -> dict[str, jax.Array]:
         terms["heading_loss"] = jnp.mean(heading_per_sample(out, batch, heading_axial(cfg))[0])
         terms["loss"] = terms["loss"] + cfg.train.heading_weight * terms["heading_loss"]
     return terms
+
+
+def objective_of(cfg: Config, figures: dict) -> float:
+    """The training objective from its terms' values (validation's figures: 'loss' the plain
+    planning loss, and 'bev_seg_loss', 'depth_loss', 'heading_loss' where the run has them)."""
+    t = cfg.train
+    return (t.planning_weight * figures["loss"] + t.bev_seg_weight * figures.get("bev_seg_loss", 0.0)
+            + t.depth_weight * figures.get("depth_loss", 0.0) + t.heading_weight * figures.get("heading_loss", 0.0))
 
 
 def loss_fn(cfg: Config, out: dict, batch: dict) -> jax.Array:

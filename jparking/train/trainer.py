@@ -136,11 +136,12 @@ def make_eval_step(cfg: Config, model: ParkingModel):
 
 # Settings the jitted programs do not read (where the data lies and how it is loaded, how often
 # to validate, the training seed: it sets the initial parameters, the state's key and the data
-# order, all on the host) or read as arguments (the schedule's numbers, `optim.schedule_values`):
+# order, all on the host; the warm start's checkpoint) or read as arguments (the schedule's numbers, `optim.schedule_values`):
 # runs that differ only in them share one set of programs per process, compiled once. Behaviour
 # cloning and a closed-loop learning round's fine-tuning (other data, epochs and rate), or the
 # trainings of one recipe with other seeds (`jparking.train.replicate`), are such runs.
-_HOST_ONLY = {"data": DATA_LOADER_FIELDS, "train": ("epochs", "learning_rate", "val_every_epochs", "seed")}
+_HOST_ONLY = {"data": DATA_LOADER_FIELDS, "train": ("epochs", "learning_rate", "val_every_epochs", "seed",
+                                                   "init_from")}
 
 
 @dataclasses.dataclass
@@ -398,6 +399,16 @@ def train_and_evaluate(cfg: Config, workdir: str | Path, data_dir: str | None = 
             state = jax.jit(lambda v: initial_state(cfg, tx, v), out_shardings=replicated)(variables)
         if main:
             log.info("initialised from %s", init_from)
+    elif cfg.train.init_from:
+        from jparking.train.checkpoint import restore_matching
+        state = fresh_state()
+        variables, taken, kept = restore_matching(cfg.train.init_from, state.variables)
+        with watchdog.working("initialising the training state"):
+            state = jax.jit(lambda v: initial_state(cfg, tx, v), out_shardings=replicated)(variables)
+        if main:
+            log.info("initialised %d of %d arrays from train.init_from %s%s", len(taken), len(taken) + len(kept),
+                     cfg.train.init_from, f"; fresh: {', '.join(kept[:8])}{' ...' if len(kept) > 8 else ''}"
+                     if kept else "")
     else:
         state = fresh_state()
 
@@ -554,7 +565,10 @@ def train_and_evaluate(cfg: Config, workdir: str | Path, data_dir: str | None = 
                             last.update({f"val_{k}": v for k, v in val.items()})
                             if main:
                                 tqdm.write(f"epoch {epoch}: " + ", ".join(f"{k} {v:.4f}" for k, v in val.items()))
-                            save(step, val_loss=val["loss"])
+                            # the planning loss (the reference's choice), or with planning_weight 0
+                            # the auxiliary objective that run trains
+                            save(step, val_loss=val["loss"] if cfg.train.planning_weight > 0
+                                 else losses.objective_of(cfg, val))
                     save(step)
                     t0 = time.time()  # validation and saving are not training throughput
                 elif cfg.train.save_every_steps and step % cfg.train.save_every_steps == 0:

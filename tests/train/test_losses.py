@@ -1,12 +1,20 @@
 """The token loss with soft labels, the heading and depth losses, against values worked out by hand."""
 
 import math
+from pathlib import Path
 
 import jax.numpy as jnp
 import numpy as np
 
-from jparking.config import Config, from_dict
-from jparking.train.losses import depth_per_sample, heading_per_sample, loss_terms, per_sample_loss, soft_token_targets
+import jax
+import pytest
+
+from jparking.config import Config, ConfigError, from_dict, load_config
+from jparking.models import ParkingModel, init_variables
+from jparking.models.parking_model import dummy_batch
+from jparking.train.losses import (depth_per_sample, heading_per_sample, loss_terms, objective_of, per_sample_loss,
+                                   soft_token_targets)
+ROOT = Path(__file__).resolve().parents[2]
 
 
 def test_soft_targets_are_a_gaussian_over_coordinate_bins():
@@ -120,3 +128,68 @@ def test_depth_loss_by_hand():
     terms = loss_terms(cfg, {**out, "logits": jnp.zeros((3, 7, cfg.data.vocab_size))}, batch)
     np.testing.assert_allclose(float(terms["depth_loss"]), (first + third) / 3, rtol=1e-5)
     np.testing.assert_allclose(float(terms["loss"]), 0.5 * (first + third) / 3, rtol=1e-5)
+
+
+def test_planning_weight_scales_the_token_loss_and_objective_of_sums_the_terms():
+    """planning_weight w: the objective is w × the token cross-entropy + depth_weight × the depth
+    loss. One sample, one scored token (uniform logits over the vocabulary: ln V) and one depth
+    cell (logits (0, ln 2, 0) at bin 1: −ln ½)."""
+    base = {"model": {"d_bound": [1.0, 4.0, 1.0], "use_depth_distribution": True}}
+    tokens = None
+    for w in (1.0, 0.25, 0.0):
+        cfg = from_dict({**base, "train": {"depth_weight": 0.5, "planning_weight": w}})
+        vocab = cfg.data.vocab_size
+        if tokens is None:
+            tokens = np.full((1, 8), cfg.data.pad, np.int32)
+            tokens[0, 1] = 7  # the one scored target (logits position 0)
+        logits = np.zeros((1, 1, 1, 1, 3), np.float32)
+        logits[..., 1] = math.log(2)
+        out = {"logits": jnp.zeros((1, 7, vocab)), "depth_logits": jnp.asarray(logits)}
+        batch = {"tokens": jnp.asarray(tokens), "depth_gt": jnp.full((1, 1, 1, 1), 2.0, jnp.float32)}
+        terms = loss_terms(cfg, out, batch)
+        token, depth = math.log(vocab), -math.log(0.5)
+        np.testing.assert_allclose(float(terms["loss"]), w * token + 0.5 * depth, rtol=1e-5)
+        np.testing.assert_allclose(objective_of(cfg, {"loss": token, "depth_loss": depth}), w * token + 0.5 * depth,
+                                   rtol=1e-12)
+
+
+def test_planning_weight_zero_trains_the_camera_path_alone():
+    """With planning_weight 0 and the heading head on the camera map, the objective's gradient is
+    exactly zero for the target's encoder, the fusion and the decoder, and not for the camera path
+    (the lift-splat and the camera map's encoder, which the head reads) or the head; with
+    planning_weight 1 the decoder's is not. Random images, tokens and heading."""
+    rng = np.random.default_rng(0)
+    grads = {}
+    for w in (0.0, 1.0):
+        cfg = load_config(ROOT / "configs" / "tiny.yaml", ["model.heading_head=true", "train.heading_weight=1.0",
+                                                           "model.heading_head_input=camera", f"train.planning_weight={w}"])
+        d = cfg.data
+        batch = dummy_batch(cfg, 2)
+        h, wd = d.image_size
+        tokens = rng.integers(0, d.token_nums, (2, d.seq_len)).astype(np.int32)
+        tokens[:, 0] = d.bos
+        batch = {**batch, "images": jnp.asarray(rng.uniform(-1, 1, (2, 4, h, wd, 3)), jnp.float32),
+                 "target": jnp.asarray([[-4.0, 2.0], [-3.0, -1.0]], jnp.float32), "tokens": jnp.asarray(tokens),
+                 "target_yaw": jnp.asarray([0.3, -1.2], jnp.float32)}
+        variables = init_variables(cfg, jax.random.key(1), 1)
+
+        def objective(params, cfg=cfg, variables=variables, batch=batch):
+            out = ParkingModel(cfg).apply({**variables, "params": params}, batch, train=False)
+            return loss_terms(cfg, out, batch)["loss"]
+
+        g = jax.jit(jax.grad(objective))(variables["params"])
+        grads[w] = {k: max(float(np.abs(np.asarray(x)).max()) for x in jax.tree.leaves(t)) for k, t in g.items()}
+    for module in ("lss_bev_model", "image_res_encoder", "heading_head"):
+        assert grads[0.0][module] > 0, (module, grads[0.0])
+    for module in ("target_res_encoder", "bev_query", "trajectory_decoder"):
+        assert grads[0.0][module] == 0.0, (module, grads[0.0])
+    assert grads[1.0]["trajectory_decoder"] > 0 and grads[1.0]["bev_query"] > 0
+
+
+def test_planning_weight_zero_needs_an_auxiliary_loss():
+    with pytest.raises(ConfigError, match="train.planning_weight = 0"):
+        from_dict({"train": {"planning_weight": 0.0}})
+    with pytest.raises(ConfigError, match="planning_weight"):
+        from_dict({"train": {"planning_weight": -1.0}})
+    cfg = from_dict({"model": {"use_depth_distribution": True}, "train": {"planning_weight": 0.0, "depth_weight": 1.0}})
+    assert cfg.train.planning_weight == 0.0

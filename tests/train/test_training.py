@@ -344,3 +344,52 @@ def test_bev_seg_head_and_moving_average_train_resume_and_validate(tmp_path):
     assert picture.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert cv2.imread(str(picture)).shape[0] >= 4 * 200  # the four val samples, a row each
     assert (wd / "depth.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_camera_pretraining_then_a_warm_started_planner(tmp_path):
+    """A run of the depth loss alone (planning_weight 0): each best checkpoint's validation
+    figure is depth_weight × the validation depth loss (the objective it trains), not the token
+    loss that validation reports beside it. Then `train.init_from` that run: a network with a
+    heading head it lacks takes every other array from its best checkpoint and keeps the head's
+    fresh; a network of other shapes is an error naming the array; a training run so started
+    logs what it took and trains."""
+    from jparking.errors import UserError
+    from jparking.models import init_variables
+    from jparking.train.checkpoint import restore_matching
+    from jparking.train.losses import objective_of
+    from jparking.train.state import seed_keys
+
+    data = write_small_dataset(tmp_path / "data", depth=True)
+    wd = tmp_path / "depth_only"
+    sets = ("train.planning_weight=0", "model.use_depth_distribution=true", "train.depth_weight=0.5",
+            "train.epochs=2", "train.val_every_epochs=1", "data.frame_step=3")
+    _train(wd, data, *sets)
+    cfg = load_config(wd / "config.yaml")
+    val = {r["step"]: r for r in _records(wd, "val")}
+    assert len(val) == 2
+    for step, rec in val.items():
+        meta = json.loads((wd / "checkpoints" / "best" / str(step) / "meta" / "metadata").read_text())
+        assert meta["val_loss"] == pytest.approx(0.5 * rec["depth_loss"], rel=1e-6)
+        assert meta["val_loss"] == pytest.approx(objective_of(cfg, rec), rel=1e-6)
+        assert abs(meta["val_loss"] - rec["loss"]) > 1e-3
+
+    _, pretrained = load_for_inference(wd, "best")
+    head = ("model.heading_head=true", "train.heading_weight=1.0", "model.heading_head_input=camera")
+    planner = load_config(TINY, [*FAST, *sets[1:3], *head])
+    fresh = jax.jit(lambda: init_variables(planner, seed_keys(planner)[0], batch_size=1))()
+    merged, taken, kept = restore_matching(wd, fresh)
+    assert kept and all(n.startswith("['params']['heading_head']") for n in kept), kept
+    flat = lambda t: {jax.tree_util.keystr(p): np.asarray(x) for p, x in jax.tree_util.tree_flatten_with_path(t)[0]}
+    got, want, init = flat(merged), flat(pretrained), flat(fresh)
+    assert set(taken) == set(want) and len(taken) + len(kept) == len(got)
+    for n in taken:
+        np.testing.assert_array_equal(got[n], want[n])
+    for n in kept:
+        np.testing.assert_array_equal(got[n], init[n])
+    other = load_config(TINY, [*FAST, *sets[1:3], "model.bev_channels=8"])
+    with pytest.raises(UserError, match=r"train.init_from .* has shape"):
+        restore_matching(wd, jax.jit(lambda: init_variables(other, seed_keys(other)[0], batch_size=1))())
+    r = _train(tmp_path / "planner", data, *sets[1:3], *head, "data.frame_step=3", f"train.init_from={wd}",
+               max_steps=1)
+    assert f"initialised {len(taken)} of {len(got)} arrays from train.init_from {wd}; fresh: ['params']" \
+        "['heading_head']" in r.stderr, r.stderr[-2000:]
