@@ -350,6 +350,11 @@ class TrainConfig:
     # fresh initialisation; the optimiser starts afresh at step 0. E.g. the planner trained on a
     # camera path pretrained with planning_weight 0 (docs/design.md §5). "": none.
     init_from: str = ""
+    # The network's top-level modules whose arrays init_from takes (empty: all), e.g.
+    # [lss_bev_model, image_res_encoder] for the camera path alone. A planning_weight-0 run
+    # leaves the modules its objective does not reach untrained but not unchanged: the L2 decay
+    # shrinks their weights towards 0 (Adam scales its gradient up to a full step).
+    init_from_modules: tuple[str, ...] = ()
     # Validation samples scored with free-running greedy decoding (0: all).
     val_greedy_samples: int = 64
     # Soft token labels (docs/design.md §4.7): in training each coordinate target is scored

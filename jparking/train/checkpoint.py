@@ -152,13 +152,15 @@ def restore_variables(step_dir: str | Path, abstract, what: str = "the config's 
     return variables
 
 
-def restore_matching(source: str | Path, fresh) -> tuple[Any, list[str], list[str]]:
+def restore_matching(source: str | Path, fresh, modules: tuple[str, ...] = ()) -> tuple[Any, list[str], list[str]]:
     """The variables `fresh` with the values a checkpoint holds under the same names.
 
     `source` is a run directory (its best checkpoint) or a checkpoint step directory; `fresh`
     a freshly initialised variables tree (its shapes, dtypes and shardings are what is restored
-    onto). Returns (variables, the names taken from the checkpoint, the names kept fresh). A
-    name of both with another shape, or a checkpoint with none of them, is a UserError.
+    onto); `modules` the top-level modules (the key under 'params' / 'batch_stats') to take
+    arrays of, empty: all. Returns (variables, the names taken from the checkpoint, the names
+    kept fresh). A name of both with another shape, a module neither holds, or a checkpoint with
+    none of the names is a UserError.
     """
     src = Path(source)
     if (src / "checkpoints").is_dir():
@@ -169,8 +171,13 @@ def restore_matching(source: str | Path, fresh) -> tuple[Any, list[str], list[st
         raise FileNotFoundError(f"train.init_from {source}: expected a run directory (holding checkpoints/) or a "
                                 "checkpoint step directory (holding variables/)")
     keystr = jax.tree_util.keystr
-    have, treedef = jax.tree_util.tree_flatten_with_path(fresh)
-    have = {keystr(p): x for p, x in have}
+    leaves, treedef = jax.tree_util.tree_flatten_with_path(fresh)
+    have = {keystr(p): x for p, x in leaves}
+    module_of = {keystr(p): str(getattr(p[1], "key", p[1])) if len(p) > 1 else "" for p, _ in leaves}
+    unknown = sorted(set(modules) - set(module_of.values()))
+    if unknown:
+        raise UserError(f"train.init_from_modules: {unknown} not modules of this config's network "
+                        f"(it has {sorted(set(module_of.values()))})")
     ckptr = ocp.StandardCheckpointer()
     try:
         saved = ckptr.metadata(step_dir / "variables")
@@ -181,7 +188,7 @@ def restore_matching(source: str | Path, fresh) -> tuple[Any, list[str], list[st
             if name in shapes and shapes[name][0] != tuple(x.shape):
                 raise UserError(f"train.init_from {source}: {name} has shape {shapes[name][0]} in {step_dir}, "
                                 f"this config's network expects {tuple(x.shape)}")
-        taken = [n for n in have if n in shapes]
+        taken = [n for n in have if n in shapes and (not modules or module_of[n] in modules)]
         if not taken:
             raise UserError(f"train.init_from {source}: {step_dir} holds none of this config's network's arrays")
         # the whole saved tree, the shared arrays onto the fresh ones' shardings and dtypes
@@ -192,8 +199,9 @@ def restore_matching(source: str | Path, fresh) -> tuple[Any, list[str], list[st
     finally:
         ckptr.close()
     got = {keystr(p): v for p, v in jax.tree_util.tree_flatten_with_path(got)[0]}
-    merged = treedef.unflatten([got[n] if n in got else x for n, x in have.items()])
-    return merged, taken, [n for n in have if n not in got]
+    use = set(taken)
+    merged = treedef.unflatten([got[n] if n in use else x for n, x in have.items()])
+    return merged, taken, [n for n in have if n not in use]
 
 
 def _check_shapes(abstract, restored, where) -> None:

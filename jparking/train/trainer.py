@@ -141,7 +141,7 @@ def make_eval_step(cfg: Config, model: ParkingModel):
 # cloning and a closed-loop learning round's fine-tuning (other data, epochs and rate), or the
 # trainings of one recipe with other seeds (`jparking.train.replicate`), are such runs.
 _HOST_ONLY = {"data": DATA_LOADER_FIELDS, "train": ("epochs", "learning_rate", "val_every_epochs", "seed",
-                                                   "init_from")}
+                                                   "init_from", "init_from_modules")}
 
 
 @dataclasses.dataclass
@@ -402,7 +402,7 @@ def train_and_evaluate(cfg: Config, workdir: str | Path, data_dir: str | None = 
     elif cfg.train.init_from:
         from jparking.train.checkpoint import restore_matching
         state = fresh_state()
-        variables, taken, kept = restore_matching(cfg.train.init_from, state.variables)
+        variables, taken, kept = restore_matching(cfg.train.init_from, state.variables, cfg.train.init_from_modules)
         with watchdog.working("initialising the training state"):
             state = jax.jit(lambda v: initial_state(cfg, tx, v), out_shardings=replicated)(variables)
         if main:

@@ -351,8 +351,8 @@ def test_camera_pretraining_then_a_warm_started_planner(tmp_path):
     figure is depth_weight × the validation depth loss (the objective it trains), not the token
     loss that validation reports beside it. Then `train.init_from` that run: a network with a
     heading head it lacks takes every other array from its best checkpoint and keeps the head's
-    fresh; a network of other shapes is an error naming the array; a training run so started
-    logs what it took and trains."""
+    fresh; with init_from_modules only those modules' arrays are taken; a network of other shapes
+    is an error naming the array; a training run so started logs what it took and trains."""
     from jparking.errors import UserError
     from jparking.models import init_variables
     from jparking.train.checkpoint import restore_matching
@@ -386,6 +386,16 @@ def test_camera_pretraining_then_a_warm_started_planner(tmp_path):
         np.testing.assert_array_equal(got[n], want[n])
     for n in kept:
         np.testing.assert_array_equal(got[n], init[n])
+    # the camera path alone: every other array keeps its fresh value (a planning_weight-0 run's
+    # untrained modules have decayed towards 0 and are not what a planner should start from)
+    merged, taken, kept = restore_matching(wd, fresh, ("lss_bev_model", "image_res_encoder"))
+    got = flat(merged)
+    assert taken and all(n.split("]")[1] in ("['lss_bev_model'", "['image_res_encoder'") for n in taken)
+    assert any("trajectory_decoder" in n for n in kept) and len(taken) + len(kept) == len(got)
+    for n in got:
+        np.testing.assert_array_equal(got[n], want[n] if n in taken else init[n])
+    with pytest.raises(UserError, match="train.init_from_modules: \\['camera'\\] not modules"):
+        restore_matching(wd, fresh, ("camera",))
     other = load_config(TINY, [*FAST, *sets[1:3], "model.bev_channels=8"])
     with pytest.raises(UserError, match=r"train.init_from .* has shape"):
         restore_matching(wd, jax.jit(lambda: init_variables(other, seed_keys(other)[0], batch_size=1))())
