@@ -382,6 +382,7 @@ def test_camera_pretraining_then_a_warm_started_planner(tmp_path):
     flat = lambda t: {jax.tree_util.keystr(p): np.asarray(x) for p, x in jax.tree_util.tree_flatten_with_path(t)[0]}
     got, want, init = flat(merged), flat(pretrained), flat(fresh)
     assert set(taken) == set(want) and len(taken) + len(kept) == len(got)
+    all_taken = len(taken)
     for n in taken:
         np.testing.assert_array_equal(got[n], want[n])
     for n in kept:
@@ -401,5 +402,5 @@ def test_camera_pretraining_then_a_warm_started_planner(tmp_path):
         restore_matching(wd, jax.jit(lambda: init_variables(other, seed_keys(other)[0], batch_size=1))())
     r = _train(tmp_path / "planner", data, *sets[1:3], *head, "data.frame_step=3", f"train.init_from={wd}",
                max_steps=1)
-    assert f"initialised {len(taken)} of {len(got)} arrays from train.init_from {wd}; fresh: ['params']" \
+    assert f"initialised {all_taken} of {len(got)} arrays from train.init_from {wd}; fresh: ['params']" \
         "['heading_head']" in r.stderr, r.stderr[-2000:]
