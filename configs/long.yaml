@@ -1,8 +1,11 @@
 # The longer recipe: configs/quickstart.yaml's network and training (the reasons for each of
 # its settings are given there) on four times the generated lots, and two closed-loop learning
 # rounds of twice the roll-outs, the round that stands for the run chosen on twice the
-# validation-world episodes. Run it as a background job:
+# validation-world episodes. 58 minutes on a 2-core AMD EPYC; run it as a background job:
 #   nohup python -m jparking.quickstart --config configs/long.yaml --workdir runs/long --no-progress > long.log 2>&1 &
+# One run (docs/dagger.md, "The longer recipe"): 79.0% [74.0, 83.2] of 300 held-out episodes
+# against the quickstart's 71.8% on the same episodes (three trainings), and 7.3 points
+# [1.9, 12.7] more than with its cameras showing another lot.
 data:
   source: synthetic
   image_size: [48, 96]
