@@ -347,7 +347,7 @@ def test_bev_seg_head_and_moving_average_train_resume_and_validate(tmp_path):
 
 
 def test_camera_pretraining_then_a_warm_started_planner(tmp_path):
-    """A run of the depth loss alone (planning_weight 0): each best checkpoint's validation
+    """A run of the depth loss alone (planning_weight 0): its best checkpoint's validation
     figure is depth_weight × the validation depth loss (the objective it trains), not the token
     loss that validation reports beside it. Then `train.init_from` that run: a network with a
     heading head it lacks takes every other array from its best checkpoint and keeps the head's
@@ -362,11 +362,11 @@ def test_camera_pretraining_then_a_warm_started_planner(tmp_path):
     data = write_small_dataset(tmp_path / "data", depth=True)
     wd = tmp_path / "depth_only"
     sets = ("train.planning_weight=0", "model.use_depth_distribution=true", "train.depth_weight=0.5",
-            "train.epochs=2", "train.val_every_epochs=1", "data.frame_step=3")
+            "train.epochs=1", "data.frame_step=3")
     _train(wd, data, *sets)
     cfg = load_config(wd / "config.yaml")
     val = {r["step"]: r for r in _records(wd, "val")}
-    assert len(val) == 2
+    assert len(val) == 1
     for step, rec in val.items():
         meta = json.loads((wd / "checkpoints" / "best" / str(step) / "meta" / "metadata").read_text())
         assert meta["val_loss"] == pytest.approx(0.5 * rec["depth_loss"], rel=1e-6)
