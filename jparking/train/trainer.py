@@ -136,10 +136,11 @@ def make_eval_step(cfg: Config, model: ParkingModel):
 
 # Settings the jitted programs do not read (where the data lies and how it is loaded, how often
 # to validate, the training seed: it sets the initial parameters, the state's key and the data
-# order, all on the host; the warm start's checkpoint) or read as arguments (the schedule's numbers, `optim.schedule_values`):
-# runs that differ only in them share one set of programs per process, compiled once. Behaviour
-# cloning and a closed-loop learning round's fine-tuning (other data, epochs and rate), or the
-# trainings of one recipe with other seeds (`jparking.train.replicate`), are such runs.
+# order, all on the host; the warm start's checkpoint) or read as arguments (the schedule's
+# numbers, `optim.schedule_values`): runs that differ only in them share one set of programs
+# per process, compiled once. Behaviour cloning and a closed-loop learning round's fine-tuning
+# (other data, epochs and rate), or the trainings of one recipe with other seeds
+# (`jparking.train.replicate`), are such runs.
 _HOST_ONLY = {"data": DATA_LOADER_FIELDS, "train": ("epochs", "learning_rate", "val_every_epochs", "seed",
                                                    "init_from", "init_from_modules")}
 
@@ -406,9 +407,9 @@ def train_and_evaluate(cfg: Config, workdir: str | Path, data_dir: str | None = 
         with watchdog.working("initialising the training state"):
             state = jax.jit(lambda v: initial_state(cfg, tx, v), out_shardings=replicated)(variables)
         if main:
+            fresh_modules = sorted({n.split("]")[1].strip("['") for n in kept})  # "['params']['decoder']..."
             log.info("initialised %d of %d arrays from train.init_from %s%s", len(taken), len(taken) + len(kept),
-                     cfg.train.init_from, f"; fresh: {', '.join(kept[:8])}{' ...' if len(kept) > 8 else ''}"
-                     if kept else "")
+                     cfg.train.init_from, f"; kept fresh: {', '.join(fresh_modules)}" if kept else "")
     else:
         state = fresh_state()
 

@@ -402,5 +402,5 @@ def test_camera_pretraining_then_a_warm_started_planner(tmp_path):
         restore_matching(wd, jax.jit(lambda: init_variables(other, seed_keys(other)[0], batch_size=1))())
     r = _train(tmp_path / "planner", data, *sets[1:3], *head, "data.frame_step=3", f"train.init_from={wd}",
                max_steps=1)
-    assert f"initialised {all_taken} of {len(got)} arrays from train.init_from {wd}; fresh: ['params']" \
-        "['heading_head']" in r.stderr, r.stderr[-2000:]
+    assert f"initialised {all_taken} of {len(got)} arrays from train.init_from {wd}; kept fresh: heading_head\n" \
+        in r.stderr, r.stderr[-2000:]
