@@ -152,6 +152,13 @@ def restore_variables(step_dir: str | Path, abstract, what: str = "the config's 
     return variables
 
 
+def module_of(name: str) -> str:
+    """The top-level module of a variables tree's array named by `jax.tree_util.keystr`:
+    "['params']['trajectory_decoder']['...']" -> "trajectory_decoder"."""
+    parts = name.split("]")
+    return parts[1].strip("['") if len(parts) > 2 else ""
+
+
 def restore_matching(source: str | Path, fresh, modules: tuple[str, ...] = ()) -> tuple[Any, list[str], list[str]]:
     """The variables `fresh` with the values a checkpoint holds under the same names.
 
@@ -173,11 +180,11 @@ def restore_matching(source: str | Path, fresh, modules: tuple[str, ...] = ()) -
     keystr = jax.tree_util.keystr
     leaves, treedef = jax.tree_util.tree_flatten_with_path(fresh)
     have = {keystr(p): x for p, x in leaves}
-    module_of = {keystr(p): str(getattr(p[1], "key", p[1])) if len(p) > 1 else "" for p, _ in leaves}
-    unknown = sorted(set(modules) - set(module_of.values()))
+    present = {module_of(n) for n in have}
+    unknown = sorted(set(modules) - present)
     if unknown:
         raise UserError(f"train.init_from_modules: {unknown} not modules of this config's network "
-                        f"(it has {sorted(set(module_of.values()))})")
+                        f"(it has {sorted(present)})")
     ckptr = ocp.StandardCheckpointer()
     try:
         saved = ckptr.metadata(step_dir / "variables")
@@ -188,7 +195,7 @@ def restore_matching(source: str | Path, fresh, modules: tuple[str, ...] = ()) -
             if name in shapes and shapes[name][0] != tuple(x.shape):
                 raise UserError(f"train.init_from {source}: {name} has shape {shapes[name][0]} in {step_dir}, "
                                 f"this config's network expects {tuple(x.shape)}")
-        taken = [n for n in have if n in shapes and (not modules or module_of[n] in modules)]
+        taken = [n for n in have if n in shapes and (not modules or module_of(n) in modules)]
         if not taken:
             raise UserError(f"train.init_from {source}: {step_dir} holds none of this config's network's arrays")
         # the whole saved tree, the shared arrays onto the fresh ones' shardings and dtypes

@@ -401,13 +401,13 @@ def train_and_evaluate(cfg: Config, workdir: str | Path, data_dir: str | None = 
         if main:
             log.info("initialised from %s", init_from)
     elif cfg.train.init_from:
-        from jparking.train.checkpoint import restore_matching
+        from jparking.train.checkpoint import module_of, restore_matching
         state = fresh_state()
         variables, taken, kept = restore_matching(cfg.train.init_from, state.variables, cfg.train.init_from_modules)
         with watchdog.working("initialising the training state"):
             state = jax.jit(lambda v: initial_state(cfg, tx, v), out_shardings=replicated)(variables)
         if main:
-            fresh_modules = sorted({n.split("]")[1].strip("['") for n in kept})  # "['params']['decoder']..."
+            fresh_modules = sorted({module_of(n) for n in kept})
             log.info("initialised %d of %d arrays from train.init_from %s%s", len(taken), len(taken) + len(kept),
                      cfg.train.init_from, f"; kept fresh: {', '.join(fresh_modules)}" if kept else "")
     else:
