@@ -3,10 +3,9 @@
 import math
 from pathlib import Path
 
+import jax
 import jax.numpy as jnp
 import numpy as np
-
-import jax
 import pytest
 
 from jparking.config import Config, ConfigError, from_dict, load_config
@@ -14,6 +13,7 @@ from jparking.models import ParkingModel, init_variables
 from jparking.models.parking_model import dummy_batch
 from jparking.train.losses import (depth_per_sample, heading_per_sample, loss_terms, objective_of, per_sample_loss,
                                    soft_token_targets)
+
 ROOT = Path(__file__).resolve().parents[2]
 
 
@@ -135,13 +135,11 @@ def test_planning_weight_scales_the_token_loss_and_objective_of_sums_the_terms()
     loss. One sample, one scored token (uniform logits over the vocabulary: ln V) and one depth
     cell (logits (0, ln 2, 0) at bin 1: −ln ½)."""
     base = {"model": {"d_bound": [1.0, 4.0, 1.0], "use_depth_distribution": True}}
-    tokens = None
     for w in (1.0, 0.25, 0.0):
         cfg = from_dict({**base, "train": {"depth_weight": 0.5, "planning_weight": w}})
         vocab = cfg.data.vocab_size
-        if tokens is None:
-            tokens = np.full((1, 8), cfg.data.pad, np.int32)
-            tokens[0, 1] = 7  # the one scored target (logits position 0)
+        tokens = np.full((1, 8), cfg.data.pad, np.int32)
+        tokens[0, 1] = 7  # the one scored target (logits position 0)
         logits = np.zeros((1, 1, 1, 1, 3), np.float32)
         logits[..., 1] = math.log(2)
         out = {"logits": jnp.zeros((1, 7, vocab)), "depth_logits": jnp.asarray(logits)}
