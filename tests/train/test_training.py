@@ -279,6 +279,15 @@ def test_sigterm_saves_and_exits_cleanly(tmp_path, small_dataset):
     assert step < 50 * (47 // 4)
 
 
+TINY_GRID = ((-10.0, 10.0, 0.4), (-10.0, 10.0, 0.4))  # configs/tiny.yaml's BEV grid
+# Every option that changes the train step, the moving average last; two tests train with these
+# (one compile of the step through the persistent cache).
+HEADS = ("model.bev_seg_head=true", "train.bev_seg_weight=1.0", "train.epochs=1", "data.frame_step=3",
+         "train.token_input_noise=2", "train.token_label_sigma=3", "model.heading_head=true",
+         "train.heading_weight=0.5", "model.use_depth_distribution=true", "train.depth_weight=0.5",
+         "train.ema_decay=0.5")
+
+
 def test_bev_seg_head_and_moving_average_train_resume_and_validate(tmp_path):
     """One run with the options that change the train step, so that one compile covers them: the
     auxiliary BEV head, the token loss's input noise and soft labels, the heading head, the depth
@@ -295,13 +304,9 @@ def test_bev_seg_head_and_moving_average_train_resume_and_validate(tmp_path):
     from jparking.models import init_variables
     from jparking.train.state import seed_keys
 
-    grid = ((-10.0, 10.0, 0.4), (-10.0, 10.0, 0.4))  # configs/tiny.yaml's
-    data = write_small_dataset(tmp_path / "data", bev_bounds=grid, depth=True)
+    data = write_small_dataset(tmp_path / "data", bev_bounds=TINY_GRID, depth=True)
     wd = tmp_path / "seg"
-    sets = ("model.bev_seg_head=true", "train.bev_seg_weight=1.0", "train.epochs=1", "data.frame_step=3",
-            "train.token_input_noise=2", "train.token_label_sigma=3", "model.heading_head=true",
-            "train.heading_weight=0.5", "model.use_depth_distribution=true", "train.depth_weight=0.5",
-            "train.ema_decay=0.5")
+    sets = HEADS
     _train(wd, data, *sets, max_steps=1)
     e1, raw1 = _average_and_raw(wd)
     cfg = load_config(TINY, [*FAST, *sets])
@@ -349,9 +354,9 @@ def test_bev_seg_head_and_moving_average_train_resume_and_validate(tmp_path):
 def test_camera_pretraining_then_a_warm_started_planner(tmp_path):
     """A run of the depth loss alone (planning_weight 0): its best checkpoint's validation
     figure is depth_weight × the validation depth loss (the objective it trains), not the token
-    loss that validation reports beside it. Then `train.init_from` that run: a network with a
-    heading head it lacks takes every other array from its best checkpoint and keeps the head's
-    fresh; with init_from_modules only those modules' arrays are taken; a network of other shapes
+    loss that validation reports beside it. Then `train.init_from` that run: a network with the
+    BEV and heading heads it lacks takes every other array from its best checkpoint and keeps the
+    heads' fresh; with init_from_modules only those modules' arrays are taken; a network of other shapes
     is an error naming the array; a training run so started logs what it took and trains."""
     from jparking.errors import UserError
     from jparking.models import init_variables
@@ -359,7 +364,7 @@ def test_camera_pretraining_then_a_warm_started_planner(tmp_path):
     from jparking.train.losses import objective_of
     from jparking.train.state import seed_keys
 
-    data = write_small_dataset(tmp_path / "data", depth=True)
+    data = write_small_dataset(tmp_path / "data", bev_bounds=TINY_GRID, depth=True)
     wd = tmp_path / "depth_only"
     sets = ("train.planning_weight=0", "model.use_depth_distribution=true", "train.depth_weight=0.5",
             "train.epochs=1", "data.frame_step=3")
@@ -374,11 +379,10 @@ def test_camera_pretraining_then_a_warm_started_planner(tmp_path):
         assert abs(meta["val_loss"] - rec["loss"]) > 1e-3
 
     _, pretrained = load_for_inference(wd, "best")
-    head = ("model.heading_head=true", "train.heading_weight=1.0", "model.heading_head_input=camera")
-    planner = load_config(TINY, [*FAST, *sets[1:3], *head])
+    planner = load_config(TINY, [*FAST, *HEADS])  # the heads' test's network: its compiled step
     fresh = jax.jit(lambda: init_variables(planner, seed_keys(planner)[0], batch_size=1))()
     merged, taken, kept = restore_matching(wd, fresh)
-    assert kept and all(n.startswith("['params']['heading_head']") for n in kept), kept
+    assert {n.split("]")[1] for n in kept} == {"['bev_seg_head'", "['heading_head'"}, kept
     flat = lambda t: {jax.tree_util.keystr(p): np.asarray(x) for p, x in jax.tree_util.tree_flatten_with_path(t)[0]}
     got, want, init = flat(merged), flat(pretrained), flat(fresh)
     assert set(taken) == set(want) and len(taken) + len(kept) == len(got)
@@ -400,7 +404,6 @@ def test_camera_pretraining_then_a_warm_started_planner(tmp_path):
     other = load_config(TINY, [*FAST, *sets[1:3], "model.bev_channels=8"])
     with pytest.raises(UserError, match=r"train.init_from .* has shape"):
         restore_matching(wd, jax.jit(lambda: init_variables(other, seed_keys(other)[0], batch_size=1))())
-    r = _train(tmp_path / "planner", data, *sets[1:3], *head, "data.frame_step=3", f"train.init_from={wd}",
-               max_steps=1)
-    assert f"initialised {all_taken} of {len(got)} arrays from train.init_from {wd}; kept fresh: heading_head\n" \
-        in r.stderr, r.stderr[-2000:]
+    r = _train(tmp_path / "planner", data, *HEADS, f"train.init_from={wd}", max_steps=1)
+    assert f"initialised {all_taken} of {len(got)} arrays from train.init_from {wd}; kept fresh: bev_seg_head, " \
+        "heading_head\n" in r.stderr, r.stderr[-2000:]
