@@ -136,6 +136,10 @@ dagger:
   # docs/dagger.md "Which round stands for the run"). rounds: 0 is the plain run. A second round from the
   # interpolated first (docs/dagger.md, 10-13 minutes more on 2 cores) moved the validation
   # split by +13.3, -2.7 and -14.0 points in three training runs: not taken. To try it: rounds: 2
+  # Two rounds of 60 roll-outs and one epoch each (configs/long.yaml's) on these 60 lots: the second
+  # lowered the validation worlds in three trainings of three, and the runs parked as this file's
+  # (+0.0 points [-3.4, +3.4], 450 paired; docs/dagger.md "The longer recipe's rounds on the
+  # quickstart's 60 lots").
   rounds: 1
   # The round stands as the average of its fine-tuned weights and its start's (docs/dagger.md,
   # "Interpolating a round with its start"): one round moved a policy by -19 to +31 points on
