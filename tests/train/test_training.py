@@ -356,8 +356,9 @@ def test_camera_pretraining_then_a_warm_started_planner(tmp_path):
     figure is depth_weight × the validation depth loss (the objective it trains), not the token
     loss that validation reports beside it. Then `train.init_from` that run: a network with the
     BEV and heading heads it lacks takes every other array from its best checkpoint and keeps the
-    heads' fresh; with init_from_modules only those modules' arrays are taken; a network of other shapes
-    is an error naming the array; a training run so started logs what it took and trains."""
+    heads' fresh; with init_from_modules only those modules' arrays are taken; a network of other
+    shapes is an error naming the array; a training run so started logs what it took and trains
+    (the heads' test's network, so that its compiled programs are shared)."""
     from jparking.errors import UserError
     from jparking.models import init_variables
     from jparking.train.checkpoint import restore_matching
