@@ -1,11 +1,12 @@
 # The longer recipe: configs/quickstart.yaml's network and training (the reasons for each of
 # its settings are given there) on four times the generated lots, and two closed-loop learning
 # rounds of twice the roll-outs, the round that stands for the run chosen on twice the
-# validation-world episodes. 58 minutes on a 2-core AMD EPYC; run it as a background job:
+# validation-world episodes. 58-67 minutes on a 2-core AMD EPYC; run it as a background job:
 #   nohup python -m jparking.quickstart --config configs/long.yaml --workdir runs/long --no-progress > long.log 2>&1 &
-# One run (docs/dagger.md, "The longer recipe"): 79.0% [74.0, 83.2] of 300 held-out episodes
-# against the quickstart's 71.8% on the same episodes (three trainings), and 7.3 points
-# [1.9, 12.7] more than with its cameras showing another lot.
+# Two trainings (docs/dagger.md, "The longer recipe"): 77.5% [74.0, 80.7] of 600 held-out
+# episodes (300 each on two seeds) against the quickstart's 71.8% of 900 on the same episodes
+# (three trainings). With its cameras showing another lot the first parked 7.3 points [1.9, 12.7]
+# less, the second 1.8 more [-0.6, +4.1] (450 episodes), as the quickstart does.
 data:
   source: synthetic
   image_size: [48, 96]
