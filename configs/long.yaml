@@ -6,7 +6,8 @@
 # Two trainings (docs/dagger.md, "The longer recipe"): 77.5% [74.0, 80.7] of 600 held-out
 # episodes (300 each on two seeds) against the quickstart's 71.8% of 900 on the same episodes
 # (three trainings). With its cameras showing another lot the first parked 7.3 points [1.9, 12.7]
-# less, the second 1.8 more [-0.6, +4.1] (450 episodes), as the quickstart does.
+# less; the second parked 1.8 more [-0.6, +4.1] (450 episodes): like the quickstart, as often
+# without its images.
 data:
   source: synthetic
   image_size: [48, 96]
