@@ -65,15 +65,24 @@ def build(config: str, batch: int, sets=()):
     state = initial_state(cfg, make_optimizer(cfg.train, 100))  # the state a run starts from
     b = jax.device_put(synthetic_batch(cfg, batch, np.random.default_rng(0)))
     schedule = jax.device_put(schedule_values(cfg.train, 100))
+    step, seconds = compile_step(make_train_step(cfg, model), state, b, schedule)
+    release_free_memory()  # as the training loop does after compiling its step (jparking/hostmem.py)
+    return step, state, b, seconds
+
+
+def compile_step(train_step, state, batch, schedule):
+    """(`train_step` jitted with the state donated and compiled for these arguments, as a function
+    of (state, batch) with `schedule` bound; compile seconds). The function's `compiled` is the
+    compiled program, whose memory analysis the summary reports."""
     t0 = time.perf_counter()
-    compiled = jax.jit(make_train_step(cfg, model), donate_argnums=0).lower(state, b, schedule).compile()
+    compiled = jax.jit(train_step, donate_argnums=0).lower(state, batch, schedule).compile()
     seconds = time.perf_counter() - t0
 
     def step(state, batch):
         return compiled(state, batch, schedule)
 
-    release_free_memory()  # as the training loop does after compiling its step (jparking/hostmem.py)
-    return step, state, b, seconds
+    step.compiled = compiled
+    return step, seconds
 
 
 def alternate(runs, rounds: int) -> list[list[float]]:
@@ -109,7 +118,7 @@ def _summary(config, batch, compile_s, times, metrics, step) -> dict:
             "samples_per_s": round(batch / med, 2), "backend": jax.default_backend(),
             "device": str(jax.devices()[0].device_kind), "loss": float(metrics["loss"]),
             # XLA's scratch buffer for one step (activations kept for the backward pass, gradients)
-            "xla_temp_gb": round(step.memory_analysis().temp_size_in_bytes / 1e9, 3),
+            "xla_temp_gb": round(step.compiled.memory_analysis().temp_size_in_bytes / 1e9, 3),
             # the whole process's peak resident memory so far (Linux reports it in KiB)
             "peak_rss_gb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024 / 1e9, 3)}
 

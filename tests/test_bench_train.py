@@ -30,3 +30,22 @@ def test_steps_must_be_positive(capsys):
         bench_train.main(["--steps", "0"])
     assert e.value.code == 2
     assert "--steps 0: expected at least 1" in capsys.readouterr().err
+
+
+def test_a_compiled_step_runs_and_its_summary_reads_the_programs_memory():
+    """The step `build` returns is `compile_step`'s: it runs with the state donated, and the
+    summary takes the scratch size from its compiled program."""
+
+    def train_step(state, batch, schedule):
+        new = state - schedule["rate"] * batch
+        return new, {"loss": jnp.sum(new * new)}
+
+    state, batch = jnp.ones((32, 32)), jnp.full((32, 32), 2.0)
+    step, seconds = bench_train.compile_step(train_step, state, batch, {"rate": jnp.float32(0.5)})
+    run = bench_train._Stepper(step, state, batch)
+    (times,) = bench_train.alternate([run], rounds=3)
+    assert float(run.state[0, 0]) == pytest.approx(1.0 - 4 * 0.5 * 2.0)  # warm-up and three rounds
+    res = bench_train._summary("c.yaml", 4, seconds, times, run.metrics, step)
+    assert res["loss"] == pytest.approx(32 * 32 * 9.0) and res["batch"] == 4
+    assert res["samples_per_s"] > 0 and res["step_s"] == round(sorted(times)[1], 4)
+    assert res["xla_temp_gb"] >= 0.0 and res["peak_rss_gb"] > 0.0
