@@ -4,7 +4,8 @@
     python -m benchmarks.bench_train --config C --batch 1 --steps 6 --against model.dtype=bfloat16
 
 Random weights and a synthetic batch with the reference rig's cameras (so the splat spreads
-points as real data does), the batch resident on the device: this is the step the training loop
+points as real data does, and random labels for the depth and BEV losses a config turns on),
+the batch resident on the device: this is the step the training loop
 runs, without the input pipeline (benchmarks/bench_pipeline.py measures that). Reports the
 compile time, the median step time over --steps runs after one warm-up step, the step's XLA
 scratch buffer (`xla_temp_gb`) and the process's peak resident memory (`peak_rss_gb`, 10⁹ bytes;
@@ -52,6 +53,23 @@ def synthetic_batch(cfg, batch: int, rng: np.random.Generator) -> dict:
     }
 
 
+def supervision_targets(cfg, model, state, batch: dict, rng: np.random.Generator) -> dict:
+    """Random labels for the auxiliary losses the config turns on, shaped as the network's
+    outputs they score: depth_gt (metres along each feature cell's ray, within model.d_bound)
+    for train.depth_weight, bev_gt (class per BEV cell) for train.bev_seg_weight."""
+    out = {}
+    if cfg.train.depth_weight <= 0 and cfg.train.bev_seg_weight <= 0:
+        return out
+    variables = {"params": state.params, "batch_stats": state.batch_stats}  # arrays or their shapes
+    shapes = jax.eval_shape(lambda v, b: model.apply(v, b, train=False), variables, batch)
+    if cfg.train.depth_weight > 0:
+        lo, hi, _ = cfg.model.d_bound
+        out["depth_gt"] = rng.uniform(lo, hi, shapes["depth_logits"].shape[:-1]).astype(np.float32)
+    if cfg.train.bev_seg_weight > 0:
+        out["bev_gt"] = rng.integers(0, shapes["bev_logits"].shape[-1], shapes["bev_logits"].shape[:-1]).astype(np.int32)
+    return out
+
+
 def build(config: str, batch: int, sets=()):
     """(jitted train step compiled for `batch`, a fresh state, a synthetic batch, compile seconds)."""
     from jparking.config import load_config
@@ -63,7 +81,8 @@ def build(config: str, batch: int, sets=()):
     cfg = load_config(config, [f"train.batch_size={batch}", *sets])
     model = ParkingModel(cfg)
     state = initial_state(cfg, make_optimizer(cfg.train, 100))  # the state a run starts from
-    b = jax.device_put(synthetic_batch(cfg, batch, np.random.default_rng(0)))
+    b = synthetic_batch(cfg, batch, np.random.default_rng(0))
+    b = jax.device_put({**b, **supervision_targets(cfg, model, state, b, np.random.default_rng(1))})
     schedule = jax.device_put(schedule_values(cfg.train, 100))
     step, seconds = compile_step(make_train_step(cfg, model), state, b, schedule)
     release_free_memory()  # as the training loop does after compiling its step (jparking/hostmem.py)

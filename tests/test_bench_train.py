@@ -1,8 +1,10 @@
-"""benchmarks/bench_train.py's alternation: every variant warms up once, then the runs alternate
-with the order reversed every round, and each timed call is recorded."""
+"""benchmarks/bench_train.py: the alternation (every variant warms up once, then the runs
+alternate with the order reversed every round, and each timed call is recorded), the compiled
+step and its summary, and the labels of the auxiliary losses in its synthetic batch."""
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 import pytest
 
 from benchmarks import bench_train
@@ -49,3 +51,32 @@ def test_a_compiled_step_runs_and_its_summary_reads_the_programs_memory():
     assert res["loss"] == pytest.approx(32 * 32 * 9.0) and res["batch"] == 4
     assert res["samples_per_s"] > 0 and res["step_s"] == round(sorted(times)[1], 4)
     assert res["xla_temp_gb"] >= 0.0 and res["peak_rss_gb"] > 0.0
+
+
+def test_the_synthetic_batch_carries_the_labels_of_the_auxiliary_losses():
+    """With the depth and BEV losses on, the benchmark's batch has their labels in the shapes
+    the loss reads (the network's outputs without their class axis), so the train step traces."""
+    from jparking.config import load_config
+    from jparking.models import ParkingModel
+    from jparking.train import losses
+    from jparking.train.optim import make_optimizer
+    from jparking.train.state import initial_state
+
+    cfg = load_config("configs/tiny.yaml", ["train.batch_size=2", "model.use_depth_distribution=true",
+                                            "train.depth_weight=0.5", "model.bev_seg_head=true",
+                                            "train.bev_seg_weight=1.0"])
+    model = ParkingModel(cfg)
+    state = jax.eval_shape(lambda: initial_state(cfg, make_optimizer(cfg.train, 10)))  # shapes: nothing compiled
+    batch = bench_train.synthetic_batch(cfg, 2, np.random.default_rng(0))
+    batch.update(bench_train.supervision_targets(cfg, model, state, batch, np.random.default_rng(1)))
+    lo, hi, _ = cfg.model.d_bound
+    assert batch["depth_gt"].shape[:2] == (2, 4) and lo <= batch["depth_gt"].min() <= batch["depth_gt"].max() <= hi
+    assert batch["bev_gt"].shape == (2, 50, 50) and set(np.unique(batch["bev_gt"])) <= {0, 1, 2}
+
+    def loss(v, b):
+        return losses.loss_terms(cfg, model.apply(v, b, train=False), b)
+
+    terms = jax.eval_shape(loss, {"params": state.params, "batch_stats": state.batch_stats}, batch)
+    assert terms["depth_loss"].shape == () and terms["bev_seg_loss"].shape == ()
+    plain = load_config("configs/tiny.yaml", ["train.batch_size=2"])
+    assert bench_train.supervision_targets(plain, ParkingModel(plain), None, batch, np.random.default_rng(1)) == {}
