@@ -4,12 +4,12 @@
     python -m benchmarks.bench_train --config C --batch 1 --steps 6 --against model.dtype=bfloat16
 
 Random weights and a synthetic batch with the reference rig's cameras (so the splat spreads
-points as real data does, and random labels for the depth and BEV losses a config turns on),
-the batch resident on the device: this is the step the training loop
-runs, without the input pipeline (benchmarks/bench_pipeline.py measures that). Reports the
-compile time, the median step time over --steps runs after one warm-up step, the step's XLA
-scratch buffer (`xla_temp_gb`) and the process's peak resident memory (`peak_rss_gb`, 10⁹ bytes;
-the compiler's freed memory is handed back before the first step, as the training loop does).
+points as real data does) and random labels for the depth and BEV losses a config turns on, the
+batch resident on the device: this is the step the training loop runs, without the input
+pipeline (benchmarks/bench_pipeline.py measures that). Reports the compile time, the median step
+time over --steps runs after one warm-up step, the step's XLA scratch buffer (`xla_temp_gb`) and
+the process's peak resident memory (`peak_rss_gb`, 10⁹ bytes; the compiler's freed memory is
+handed back before the first step, as the training loop does).
 
 `--against KEY=VALUE` (repeatable) compares two variants fairly on a machine whose speed drifts
 (here: ±10% between runs minutes apart): the base config (with --set) and the same plus the
