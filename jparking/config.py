@@ -26,6 +26,7 @@ from typing import Any, Literal
 import yaml
 
 from jparking.errors import UserError
+from jparking.geometry import CAMERAS
 
 log = logging.getLogger(__name__)
 
@@ -256,10 +257,17 @@ class ModelConfig:
     heading_head: bool = False
     # What the heading head reads (jparking's): "fused", the map above, where the target's
     # position already tells much of the heading; "camera", the camera path's encoded map before
-    # the target is fused in, so that only the images can answer. From the images alone the
-    # target's row is unknown (the rows either side of the aisle point opposite ways), so the
-    # camera head predicts the slot's axis, (cos 2ψ, sin 2ψ) (docs/design.md §4.7).
-    heading_head_input: Literal["fused", "camera"] = "fused"
+    # the target is fused in, so that only the images can answer; "image", the camera features
+    # before the lift (the four cameras' maps stacked). From the images alone the target's row is
+    # unknown (the rows either side of the aisle point opposite ways), so those two predict the
+    # slot's axis, (cos 2ψ, sin 2ψ) (docs/design.md §4.7).
+    heading_head_input: Literal["fused", "camera", "image"] = "fused"
+    # Image tokens in the decoder's memory (jparking's; off in the reference's network): one token
+    # per camera from its features before the lift (a 1x1 conv to 8 channels, flatten, Dense to
+    # tf_de_dim, a learned camera embedding, LayerNorm), after the fused map's tokens, so that
+    # what the images show reaches the decoder without passing through the lift, the BEV encoder
+    # and the target-query fusion (docs/design.md §4.6). Needs memory_layout: cells.
+    image_tokens: bool = False
 
     def __post_init__(self):
         _positive(self, "bev_channels", "aspp_channels", "bev_down_sample", "bev_encoder_size",
@@ -310,6 +318,13 @@ class ModelConfig:
     @property
     def fused_channels(self) -> int:
         return self.bev_encoder_channels[-1]
+
+    @property
+    def memory_tokens(self) -> int:
+        """Tokens of the trajectory decoder's memory: the fused channels ("channels" layout) or
+        cells ("cells"), and with `image_tokens` one more per camera."""
+        fused = self.fused_channels if self.memory_layout == "channels" else self.fused_cells
+        return fused + (len(CAMERAS) if self.image_tokens else 0)
 
 
 @dataclass(frozen=True)
@@ -738,6 +753,10 @@ class Config:
         # The trajectory decoder's memory features are the fused cells (reference layout) or the
         # fused channels (cell-token layout); either must equal its width.
         need = m.fused_cells if m.memory_layout == "channels" else m.fused_channels
+        if m.image_tokens and (m.decoder_method != "transformer" or m.memory_layout != "cells"):
+            raise ConfigError(f"model.image_tokens = true needs the transformer decoder with memory_layout 'cells' "
+                              f"(tokens of tf_de_dim features); got decoder_method '{m.decoder_method}', "
+                              f"memory_layout '{m.memory_layout}'")
         if m.decoder_method == "transformer" and m.tf_de_dim != need:
             what = ("(bev_encoder_size/16)^2 fused cells" if m.memory_layout == "channels"
                     else "bev_encoder_channels[-1] fused channels")

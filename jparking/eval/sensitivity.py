@@ -89,7 +89,7 @@ def sensitivity(cfg: Config, variables, views: dict[str, np.ndarray]) -> dict:
     encode = jax.jit(lambda v, im, t: model.apply(v, im, k, e, t, False, method=ParkingModel.encode_with_bev))
 
     def run(im, tgt):
-        fused, bev, _, cam = encode(planner.variables, jnp.asarray(im), jnp.asarray(tgt))
+        fused, bev, _, cam, _ = encode(planner.variables, jnp.asarray(im), jnp.asarray(tgt))
         maps = dict(zip(MAPS, (np.asarray(bev), np.asarray(cam), np.asarray(fused))))
         return maps, planner.plan_arrays(im, tgt)["points"]
 

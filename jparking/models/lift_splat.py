@@ -73,7 +73,8 @@ def splat(features_pc: jax.Array, ids_p: jax.Array, inside_p: jax.Array, num_cel
 
 class LiftSplatShoot(nn.Module):
     """(B, N, H, W, 3) images + K (B, N, 3, 3) + veh2cam (B, N, 4, 4) → (BEV (B, X, Y, Z·C), depth
-    logits (B, N, h, w, D) with `use_depth_distribution`, else None)."""
+    logits (B, N, h, w, D) with `use_depth_distribution`, else None, the camera features before
+    the lift (B, N, h, w, C))."""
 
     model: ModelConfig
     image_hw: tuple[int, int]
@@ -81,7 +82,7 @@ class LiftSplatShoot(nn.Module):
 
     @nn.compact
     def __call__(self, images_bnhw3: jax.Array, intrinsics: jax.Array, extrinsics: jax.Array,
-                 train: bool) -> tuple[jax.Array, jax.Array | None]:
+                 train: bool) -> tuple[jax.Array, jax.Array | None, jax.Array]:
         m = self.model
         dt = jnp.bfloat16 if m.dtype == "bfloat16" else jnp.float32
         b, n, h, w, _ = images_bnhw3.shape
@@ -106,4 +107,4 @@ class LiftSplatShoot(nn.Module):
             prob = jax.nn.softmax(depth.astype(jnp.float32), axis=-1)
             vals = jnp.einsum("bnhwd,bnhwc->bndhwc", prob.astype(feat.dtype), feat_bnhwc)
         bev = splat(vals.reshape(-1, c), ids.reshape(-1), inside.reshape(-1), b * nx * ny * nz)
-        return bev.reshape(b, nx, ny, nz * c).astype(dt), depth
+        return bev.reshape(b, nx, ny, nz * c).astype(dt), depth, feat_bnhwc

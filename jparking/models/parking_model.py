@@ -7,9 +7,12 @@ C channels, T tokens, P points (30), V vocabulary.
     target (B, 2) ─ heat map (B, 200, 200, 1) ─ target_res_encoder ────────────────────────────┤
                                    fused (B, 16, 16, 256) ←── bev_query | plus | bev_concat ───┘
     fused ─→ memory ─→ trajectory_decoder (tokens) or the GRU baseline (points)
+      (model.image_tokens: the memory also holds one token per camera from its features before
+       the lift, image_tokens (B, N, C))
     camera BEV ─ bev_seg_head (model.bev_seg_head only) ─→ BEV logits (B, 200, 200, 3)
     fused ─ heading_head (model.heading_head only) ─→ the parked heading's (cos, sin) (B, 2)
-      (or the camera path's encoded map ─→ the slot axis's (cos 2ψ, sin 2ψ), heading_head_input: camera)
+      (or the camera path's encoded map ─→ the slot axis's (cos 2ψ, sin 2ψ), heading_head_input: camera;
+       or the camera features before the lift, heading_head_input: image)
 
 Public API:
     model = ParkingModel(cfg)
@@ -31,9 +34,9 @@ of the depth bins (what `train.depth_weight` supervises).
 
 Parameter tree: top-level names are the reference's (`lss_bev_model`, `image_res_encoder`,
 `target_res_encoder`, `bev_query`, `trajectory_decoder`; `bev_concat` for concat fusion;
-jparking's `bev_seg_head` and `heading_head` only with `model.bev_seg_head` / `model.heading_head`,
-which the reference has not). The general rule from a reference state-dict key to a flax path:
-split at ".", append every numeric
+jparking's `bev_seg_head`, `heading_head` and `image_tokens` only with `model.bev_seg_head` /
+`model.heading_head` / `model.image_tokens`, which the reference has not). The general rule
+from a reference state-dict key to a flax path: split at ".", append every numeric
 component to the preceding one with "_" (`_blocks.3` → `_blocks_3`, `layer1.0` → `layer1_0`,
 `feature_layer_1.0.convs.2.1` → `feature_layer_1_0/convs_2_1`), drop the `parking_model.`
 prefix; then the leaf: conv `weight` → `kernel` (O,I,kh,kw → kh,kw,I,O), linear `weight` →
@@ -105,6 +108,26 @@ class HeadingHead(nn.Module):
         return nn.Dense(2, dtype=self.dtype, name="fc2")(x).astype(jnp.float32)
 
 
+class ImageTokens(nn.Module):
+    """The camera features before the lift (B, N, h, w, C) → (B, N, E) decoder memory tokens, one
+    per camera: a 1×1 conv to 8 channels, flatten, Dense E (both shared by the cameras), plus a
+    learned embedding of each camera, LayerNorm. What a camera shows reaches the decoder without
+    the lift, the BEV encoder and the fusion in between (docs/design.md §4.6)."""
+
+    dim: int
+    dtype: Any = jnp.float32
+    kernels: str = "xla"  # jparking.kernels
+
+    @nn.compact
+    def __call__(self, feat_bnhwc: jax.Array) -> jax.Array:
+        b, n, h, w, c = feat_bnhwc.shape
+        x = Conv2d(8, 1, use_bias=True, dtype=self.dtype, kernels=self.kernels, name="squeeze")(
+            feat_bnhwc.reshape(b * n, h, w, c))
+        x = nn.Dense(self.dim, dtype=self.dtype, name="proj")(x.reshape(b, n, h * w * 8))
+        x = x + self.param("camera_embed", nn.initializers.normal(0.02), (n, self.dim), jnp.float32).astype(x.dtype)
+        return nn.LayerNorm(dtype=self.dtype, name="norm")(x)
+
+
 PER_IMAGE_EPS = 1e-3
 
 
@@ -153,6 +176,8 @@ class ParkingModel(nn.Module):
             self.bev_seg_head = BevSegHead(m.bev_channels, NUM_CLASSES, dt, kn)
         if m.heading_head:
             self.heading_head = HeadingHead(dt, kn)
+        if m.image_tokens:
+            self.image_tokens = ImageTokens(m.tf_de_dim, dt, kn)
 
     def encode(self, images, intrinsics, extrinsics, target, train: bool = False) -> jax.Array:
         """Images (B, N, H, W, 3), K (B, N, 3, 3), veh2cam (B, N, 4, 4), target (B, 2) →
@@ -161,9 +186,10 @@ class ParkingModel(nn.Module):
 
     def encode_with_bev(self, images, intrinsics, extrinsics, target, train: bool = False):
         """(fused BEV map, camera BEV map (B, X, Y, Z·C), depth logits (B, N, h, w, D) or None,
-        the camera path's encoded map (B, X', Y', C) before fusion) of `encode`."""
+        the camera path's encoded map (B, X', Y', C) before fusion, the camera features before the
+        lift (B, N, h, w, C)) of `encode`."""
         m = self.cfg.model
-        bev, depth = self.lss_bev_model(normalise_images(images, self.cfg.data), intrinsics, extrinsics, train)
+        bev, depth, img_feat = self.lss_bev_model(normalise_images(images, self.cfg.data), intrinsics, extrinsics, train)
         noise = self.make_rng("noise") if (train and m.add_noise_to_target) else None
         heat = target_heatmap(target, m, noise)
         if train and m.target_dropout > 0:
@@ -176,22 +202,35 @@ class ParkingModel(nn.Module):
             fused = self.bev_concat(tgt_feat, cam_feat, train)
         else:
             fused = fuse_plus(tgt_feat, cam_feat)
-        return fused, bev, depth, cam_feat
+        return fused, bev, depth, cam_feat, img_feat
 
-    def memory(self, fused_bxyc: jax.Array) -> jax.Array:
-        return memory_from_fused(fused_bxyc, self.cfg.model.memory_layout)
+    def memory(self, fused_bxyc: jax.Array, img_feat_bnhwc: jax.Array | None = None) -> jax.Array:
+        """The decoder's memory (B, S, E): the fused map's tokens, then with `model.image_tokens`
+        one token per camera from its features before the lift (`img_feat_bnhwc`)."""
+        mem = memory_from_fused(fused_bxyc, self.cfg.model.memory_layout)
+        if self.cfg.model.image_tokens:
+            mem = jnp.concatenate([mem, self.image_tokens(img_feat_bnhwc).astype(mem.dtype)], axis=1)
+        return mem
+
+    def encode_memory(self, images, intrinsics, extrinsics, target, train: bool = False) -> jax.Array:
+        """Images, K, veh2cam, target (as `encode`) → the decoder's memory (B, S, E) (`memory`)."""
+        fused, _, _, _, img_feat = self.encode_with_bev(images, intrinsics, extrinsics, target, train)
+        return self.memory(fused, img_feat)
 
     def __call__(self, batch: dict[str, jax.Array], train: bool = False) -> dict[str, jax.Array]:
-        fused, bev, depth, cam_feat = self.encode_with_bev(batch["images"], batch["intrinsics"], batch["extrinsics"],
+        fused, bev, depth, cam_feat, img_feat = self.encode_with_bev(batch["images"], batch["intrinsics"], batch["extrinsics"],
                                                            model_target(self.cfg, batch), train)
         extra = {"bev_logits": self.bev_seg_head(bev, train)} if self.cfg.model.bev_seg_head else {}
         if depth is not None:
             extra["depth_logits"] = depth
         if self.cfg.model.heading_head:
-            extra["heading"] = self.heading_head(fused if self.cfg.model.heading_head_input == "fused" else cam_feat)
+            where = self.cfg.model.heading_head_input
+            b, n, h, w, c = img_feat.shape  # "image": the four cameras' feature maps stacked as one
+            head_in = {"fused": fused, "camera": cam_feat}.get(where, img_feat.reshape(b, n * h, w, c))
+            extra["heading"] = self.heading_head(head_in)
         if self.cfg.model.decoder_method == "gru":
             return {"points": self.trajectory_decoder(fused, train), **extra}
-        logits, _ = self.trajectory_decoder(batch["tokens"][:, :-1], self.memory(fused), None, train)
+        logits, _ = self.trajectory_decoder(batch["tokens"][:, :-1], self.memory(fused, img_feat), None, train)
         return {"logits": logits, **extra}
 
 
@@ -210,7 +249,7 @@ def decoder_fields(cfg: Config) -> dict[str, Any]:
     """The fields of the `trajectory_decoder` submodule (to build it standalone, same params)."""
     m, d = cfg.model, cfg.data
     return dict(vocab_size=d.vocab_size, max_len=d.seq_len - 1,
-                memory_len=m.fused_channels if m.memory_layout == "channels" else m.fused_cells,
+                memory_len=m.memory_tokens,
                 dim=m.tf_de_dim, heads=m.tf_de_heads, num_layers=m.tf_de_layers, ff=m.tf_de_ff,
                 dropout=m.tf_de_dropout, embed_dropout=m.tf_de_embed_dropout, pad=d.pad, dtype=compute_dtype(cfg))
 
@@ -366,14 +405,14 @@ def _plan_fn(cfg: Config, use_cache: bool, beam_width: int, beam_length_alpha: f
     p = cfg.data.num_points
 
     def plan(variables, images, intrinsics, extrinsics, target) -> PlanOutput:
-        fused = model.apply(variables, images, intrinsics, extrinsics, target, method=ParkingModel.encode)
         if cfg.model.decoder_method == "gru":
+            fused = model.apply(variables, images, intrinsics, extrinsics, target, method=ParkingModel.encode)
             raw = model.apply(variables, fused, method=lambda mdl, f: mdl.trajectory_decoder(f, False))
             b = raw.shape[0]
             tokens = jnp.full((b, cfg.data.item_number * p), cfg.data.pad, jnp.int32)
             num_valid = jnp.full((b,), p, jnp.int32)
         else:
-            memory = memory_from_fused(fused, cfg.model.memory_layout)
+            memory = model.apply(variables, images, intrinsics, extrinsics, target, method=ParkingModel.encode_memory)
             if beam_width > 1:
                 tokens = beam_decode(variables, cfg, memory, beam_width, beam_length_alpha).tokens
             else:

@@ -105,7 +105,7 @@ def heading_per_sample(out: dict, batch: dict, axial: bool = False) -> tuple[jax
 
 def heading_axial(cfg: Config) -> bool:
     """Whether the heading head predicts the slot's axis (it reads the camera path only)."""
-    return cfg.model.heading_head_input == "camera"
+    return cfg.model.heading_head_input in ("camera", "image")
 
 
 def depth_bins_of(cfg: Config, depth_m: jax.Array) -> tuple[jax.Array, jax.Array]:

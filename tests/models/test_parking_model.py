@@ -131,10 +131,10 @@ def test_bev_seg_head_adds_only_its_own_parameters():
 
 
 def test_camera_heading_head_reads_the_images_only(tiny_cfg):
-    """`heading_head_input: camera`: the head's output does not move when only the target does
-    (it reads the camera path before the target is fused in) and moves with the images; on the
-    fused map (the default) the same change of target moves it. Random images and variables,
-    two targets 3 m apart."""
+    """`heading_head_input: camera` (and `image`): the head's output does not move when only the
+    target does (it reads the camera path before the target is fused in, or the camera features
+    before the lift) and moves with the images; on the fused map (the default) the same change of
+    target moves it. Random images and variables, two targets 3 m apart."""
     rng = np.random.default_rng(0)
     batch = dummy_batch(tiny_cfg, 1)
     h, w = tiny_cfg.data.image_size
@@ -143,15 +143,16 @@ def test_camera_heading_head_reads_the_images_only(tiny_cfg):
     moved_target = {**batch, "target": jnp.asarray([[-4.0, -1.0]], jnp.float32)}
     other_images = {**batch, "images": jnp.flip(images, axis=3)}
     outs = {}
-    for where in ("camera", "fused"):
+    for where in ("camera", "image", "fused"):
         cfg = load_config(ROOT / "configs" / "tiny.yaml", ["model.heading_head=true", "train.heading_weight=1.0",
                                                            f"model.heading_head_input={where}"])
         variables = init_variables(cfg, jax.random.key(1), 1)
         apply = jax.jit(lambda v, b, cfg=cfg: ParkingModel(cfg).apply(v, b, train=False)["heading"])
         outs[where] = [np.asarray(apply(variables, b)) for b in (batch, moved_target, other_images)]
-    cam, fused = outs["camera"], outs["fused"]
-    np.testing.assert_array_equal(cam[0], cam[1])
-    assert np.abs(cam[2] - cam[0]).max() > 1e-4
+    for cam in (outs["camera"], outs["image"]):
+        np.testing.assert_array_equal(cam[0], cam[1])
+        assert np.abs(cam[2] - cam[0]).max() > 1e-4
+    fused = outs["fused"]
     assert np.abs(fused[1] - fused[0]).max() > 1e-4
 
 
@@ -233,3 +234,42 @@ def test_planners_of_one_network_share_one_plan_function():
     # a network whose config is only valid with its training settings (the BEV head and its loss)
     seg = load_config(ROOT / "configs" / "tiny.yaml", ["model.bev_seg_head=true", "train.bev_seg_weight=1.0"])
     assert make_plan_fn(seg) is not make_plan_fn(cfg)
+
+
+def test_image_tokens_carry_each_camera_into_the_decoder_memory():
+    """`model.image_tokens`: the memory is the fused cells and then one token per camera; a change
+    to one camera's image alone moves that camera's token and no other camera's, and the
+    teacher-forced logits with it; the plan function decodes from this memory, with the KV cache
+    as without it. Random images and variables on the tiny config in the cell-token layout."""
+    cfg = load_config(ROOT / "configs" / "tiny.yaml", ["model.memory_layout=cells", "model.tf_de_dim=32",
+                                                       "model.tf_de_heads=4", "model.image_tokens=true"])
+    assert cfg.model.memory_tokens == cfg.model.fused_cells + 4
+    rng = np.random.default_rng(0)
+    h, w = cfg.data.image_size
+    batch = dummy_batch(cfg, 1)
+    images = jnp.asarray(rng.uniform(-1, 1, (1, 4, h, w, 3)), jnp.float32)
+    batch = {**batch, "images": images, "target": jnp.asarray([[-4.0, 2.0]], jnp.float32)}
+    variables = init_variables(cfg, jax.random.key(1), 1)
+    model = ParkingModel(cfg)
+    memory = jax.jit(lambda v, b: model.apply(v, b["images"], b["intrinsics"], b["extrinsics"], b["target"],
+                                              method=ParkingModel.encode_memory))
+    m0 = np.asarray(memory(variables, batch))
+    assert m0.shape == (1, cfg.model.fused_cells + 4, 32)
+    other = {**batch, "images": images.at[:, 2].set(jnp.flip(images[:, 2], axis=1))}  # the right camera only
+    m1 = np.asarray(memory(variables, other))
+    cams0, cams1 = m0[:, cfg.model.fused_cells:], m1[:, cfg.model.fused_cells:]
+    moved = np.abs(cams1 - cams0).max(axis=-1)[0]
+    assert moved[2] > 1e-3 and np.all(moved[[0, 1, 3]] == 0), moved
+    # the training forward pass reads the same memory: its logits follow the tokens in it
+    logits = jax.jit(lambda v, b: model.apply(v, b, train=False)["logits"])
+    assert np.abs(np.asarray(logits(variables, other)) - np.asarray(logits(variables, batch))).max() > 1e-5
+    plans = [make_plan_fn(cfg, use_cache=c)(variables, batch["images"], batch["intrinsics"], batch["extrinsics"],
+                                            batch["target"]) for c in (True, False)]
+    np.testing.assert_array_equal(np.asarray(plans[0].tokens), np.asarray(plans[1].tokens))
+
+
+def test_image_tokens_need_the_cell_token_layout():
+    from jparking.config import ConfigError
+
+    with pytest.raises(ConfigError, match="model.image_tokens = true needs the transformer decoder with memory_layout 'cells'"):
+        load_config(ROOT / "configs" / "tiny.yaml", ["model.image_tokens=true"])
