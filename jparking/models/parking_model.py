@@ -8,7 +8,7 @@ C channels, T tokens, P points (30), V vocabulary.
                                    fused (B, 16, 16, 256) ←── bev_query | plus | bev_concat ───┘
     fused ─→ memory ─→ trajectory_decoder (tokens) or the GRU baseline (points)
       (model.image_tokens: the memory also holds one token per camera from its features before
-       the lift, image_tokens (B, N, C))
+       the lift, image_tokens (B, N, E))
     camera BEV ─ bev_seg_head (model.bev_seg_head only) ─→ BEV logits (B, 200, 200, 3)
     fused ─ heading_head (model.heading_head only) ─→ the parked heading's (cos, sin) (B, 2)
       (or the camera path's encoded map ─→ the slot axis's (cos 2ψ, sin 2ψ), heading_head_input: camera;
