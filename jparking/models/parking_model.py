@@ -224,10 +224,10 @@ class ParkingModel(nn.Module):
         if depth is not None:
             extra["depth_logits"] = depth
         if self.cfg.model.heading_head:
-            where = self.cfg.model.heading_head_input
-            b, n, h, w, c = img_feat.shape  # "image": the four cameras' feature maps stacked as one
-            head_in = {"fused": fused, "camera": cam_feat}.get(where, img_feat.reshape(b, n * h, w, c))
-            extra["heading"] = self.heading_head(head_in)
+            b, n, h, w, c = img_feat.shape
+            head_in = {"fused": fused, "camera": cam_feat,
+                       "image": img_feat.reshape(b, n * h, w, c)}  # the cameras' maps stacked as one
+            extra["heading"] = self.heading_head(head_in[self.cfg.model.heading_head_input])
         if self.cfg.model.decoder_method == "gru":
             return {"points": self.trajectory_decoder(fused, train), **extra}
         logits, _ = self.trajectory_decoder(batch["tokens"][:, :-1], self.memory(fused, img_feat), None, train)
